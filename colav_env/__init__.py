@@ -1,0 +1,41 @@
+"""colav_env: two double-integrator agents with bounded sensing error (PettingZoo).
+
+>>> from colav_env import colav_v0
+>>> env = colav_v0.parallel_env()
+"""
+
+from __future__ import annotations
+
+from colav_env import colav_v0, sensing
+from colav_env.colav_v0 import env, parallel_env, raw_env
+from colav_env.config import AgentConfig, EnvConfig, RewardConfig, make_config
+from colav_env.core import BatchedCore
+from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
+
+__all__ = [
+    "colav_v0",
+    "sensing",
+    "env",
+    "parallel_env",
+    "raw_env",
+    "AgentConfig",
+    "EnvConfig",
+    "RewardConfig",
+    "make_config",
+    "BatchedCore",
+    "ColavParallelEnv",
+    "BASE_INFO_KEYS",
+    "SHIELD_INFO_KEYS",
+]
+
+
+def _register() -> None:
+    from pettingzoo import aec_registry, parallel_registry, register
+
+    if "colav/Colav-v0" not in parallel_registry:
+        register("parallel", "colav/Colav-v0", entry_point="colav_env.colav_v0:parallel_env")
+    if "colav/Colav-v0" not in aec_registry:
+        register("aec", "colav/Colav-v0", entry_point="colav_env.colav_v0:env")
+
+
+_register()

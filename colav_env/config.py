@@ -1,0 +1,240 @@
+"""Frozen, validated configuration of the colav environment.
+
+Defaults are the paper's Sec. V example: μ = (50, 60) m/s², k = (6.25, 6.0) 1/s (so
+μ̄ = (25, 30) m/s², η = (4, 5) m/s), R = 5.5 m, r* = 1 m, agent 1 seeing agent 2 0.3 s late,
+agent 2 seeing agent 1 0.2 s late plus 0.5 m uniform noise minus ξ = (0.2, 0) m.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from colav_env.sensing import check_model, paper_sensing
+
+__all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "make_config"]
+
+SCENARIOS = ("random", "paper")
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """One agent: double integrator (eq. 1) with ‖u‖ ≤ μ and velocity gain k (eq. 2).
+
+    Give exactly one of ``k`` and ``eta``; the other follows from k = μ̄ / η (Lemma 3.1).
+
+    :param mu: control bound μ_i [m/s²]
+    :param k: velocity-damping gain k_i [1/s]
+    :param eta: speed bound η_i [m/s]
+    :param R: detection radius R_i [m]: agent i measures agent j only while their true
+        distance is ≤ R_i
+    :param sensing: the sensing model producing d_i (see :mod:`colav_env.sensing`);
+        ``None`` takes the paper's model for this agent's index
+    """
+
+    mu: float = 50.0
+    k: float | None = None
+    eta: float | None = None
+    R: float = 5.5
+    sensing: Any = None
+
+    def __post_init__(self) -> None:
+        _positive("mu", self.mu)
+        _positive("R", self.R)
+        if (self.k is None) == (self.eta is None):
+            if self.k is None:
+                raise ValueError("give exactly one of k and eta, got neither")
+            if not math.isclose(self.k, self.mu / 2 / self.eta, rel_tol=1e-12):
+                raise ValueError(
+                    f"k = {self.k} and eta = {self.eta} disagree with k = mu/2/eta = "
+                    f"{self.mu / 2 / self.eta}; give one of them"
+                )
+        if self.k is None:
+            _positive("eta", self.eta)
+            object.__setattr__(self, "k", self.mu / 2 / self.eta)
+        else:
+            _positive("k", self.k)
+            object.__setattr__(self, "eta", self.mu / 2 / self.k)
+        if self.sensing is not None:
+            check_model(self.sensing)
+
+    @property
+    def mu_bar(self) -> float:
+        """μ̄_i = μ_i / 2 [m/s²], the bound on u^o and on u^a."""
+        return self.mu / 2
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-agent reward weights (all >= 0; the sign is in the formula).
+
+    r_i = progress·(‖g_i − q_i‖_before − ‖g_i − q_i‖_after) + success·[both at goal]
+          − collision·[collision] − effort·‖a_i‖² − time
+
+    :param progress: per metre of progress toward the own goal
+    :param success: bonus to both agents when both are at their goals (episode ends)
+    :param collision: penalty to both agents on a collision (episode ends)
+    :param effort: penalty per unit of squared action norm
+    :param time: penalty per policy step
+    """
+
+    progress: float = 1.0
+    success: float = 10.0
+    collision: float = 20.0
+    effort: float = 0.0
+    time: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"RewardConfig.{f.name} must be finite and >= 0, got {v}")
+
+
+def _default_agents() -> tuple[AgentConfig, AgentConfig]:
+    return (AgentConfig(mu=50.0, k=6.25, R=5.5), AgentConfig(mu=60.0, k=6.0, R=5.5))
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Whole-environment configuration.
+
+    :param agents: the two :class:`AgentConfig`
+    :param n_dof: degrees of freedom n of each agent (eq. 1)
+    :param r_star: antitarget radius r* [m]; true distance ≤ r* is a collision
+    :param r: avoidance-region radius r [m] used for the ``cost`` signal; an installed shield
+        replaces it with its design's r
+    :param arena: half-width [m] of the square (cube) where random starts and goals lie
+    :param dt: policy step [s]
+    :param substeps: physics substeps per policy step; the controller runs at each
+    :param max_cycles: policy steps before truncation
+    :param scenario: ``"random"`` or ``"paper"`` (Sec. V exactly)
+    :param start_min_distance: random scenario: minimum start (and goal) separation [m]
+    :param goal_tolerance: distance to goal counting as arrived [m]
+    :param speed_tolerance: speed below which an arrived agent counts as stopped [m/s]
+    :param reward: :class:`RewardConfig`
+    """
+
+    agents: tuple[AgentConfig, AgentConfig] = field(default_factory=_default_agents)
+    n_dof: int = 2
+    r_star: float = 1.0
+    r: float = 2.33
+    arena: float = 10.0
+    dt: float = 0.05
+    substeps: int = 10
+    max_cycles: int = 400
+    scenario: str = "random"
+    start_min_distance: float = 6.0
+    goal_tolerance: float = 0.5
+    speed_tolerance: float = 0.5
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.agents) != 2 or not all(isinstance(a, AgentConfig) for a in self.agents):
+            raise ValueError(f"agents must be two AgentConfig, got {self.agents!r}")
+        if not (isinstance(self.n_dof, int) and self.n_dof >= 1):
+            raise ValueError(f"n_dof must be an int >= 1, got {self.n_dof!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
+        if not (isinstance(self.max_cycles, int) and self.max_cycles >= 1):
+            raise ValueError(f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+        for name in (
+            "r_star",
+            "r",
+            "arena",
+            "dt",
+            "start_min_distance",
+            "goal_tolerance",
+            "speed_tolerance",
+        ):
+            _positive(name, getattr(self, name))
+        if self.r < self.r_star:
+            raise ValueError(f"r = {self.r} must be >= r_star = {self.r_star}")
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario must be one of {SCENARIOS}, got {self.scenario!r}")
+        defaults = paper_sensing(self.n_dof)
+        agents = tuple(
+            a if a.sensing is not None else dataclasses.replace(a, sensing=defaults[i])
+            for i, a in enumerate(self.agents)
+        )
+        object.__setattr__(self, "agents", agents)
+        h = self.h
+        for i, a in enumerate(agents):
+            if a.k * h > 1.0:
+                raise ValueError(
+                    f"agent {i}: k*h = {a.k} * {h} = {a.k * h} > 1; the discrete velocity "
+                    "bound of Lemma 3.1 needs k_i * (dt/substeps) <= 1: use more substeps"
+                )
+            a.sensing.history_substeps(h)  # raises if a delay is not a whole substep count
+            a.sensing.n_uniform(self.n_dof)  # raises if a bias has the wrong dimension
+        if self.start_min_distance <= self.r_star:
+            raise ValueError(
+                f"start_min_distance = {self.start_min_distance} must exceed r_star = {self.r_star}"
+            )
+
+    @property
+    def h(self) -> float:
+        """Physics substep dt / substeps [s]."""
+        return self.dt / self.substeps
+
+    @property
+    def delta(self) -> tuple[float, float]:
+        """Δ_i implied by each agent's sensing model, using the other agent's η_j [m]."""
+        a0, a1 = self.agents
+        return (float(a0.sensing.bound(a1.eta)), float(a1.sensing.bound(a0.eta)))
+
+
+_PAIR_FIELDS = ("mu", "k", "eta", "R", "sensing")
+
+
+def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
+    """Build an :class:`EnvConfig` from keyword arguments.
+
+    Per-agent values are given as pairs: ``mu=(50, 60)``, ``k=(6.25, 6.0)`` or
+    ``eta=(4, 5)``, ``R=(5.5, 5.5)``, ``sensing=(model_1, model_2)``; a scalar applies to
+    both agents. Any :class:`EnvConfig` field may be given too (``dt=0.05``,
+    ``reward=RewardConfig(...)``, ...). Unknown names raise ``TypeError``.
+    """
+    base = config if config is not None else EnvConfig()
+    env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = set(overrides) - env_fields - set(_PAIR_FIELDS)
+    if unknown:
+        raise TypeError(
+            f"unknown colav option(s) {sorted(unknown)}; valid: "
+            f"{sorted(env_fields | set(_PAIR_FIELDS))}"
+        )
+    pair = {k: overrides.pop(k) for k in _PAIR_FIELDS if k in overrides}
+    if "reward" in overrides and isinstance(overrides["reward"], dict):
+        overrides["reward"] = RewardConfig(**overrides["reward"])
+    agents = list(overrides.pop("agents", base.agents))
+    if pair:
+        for i in range(2):
+            kw = {}
+            for name, value in pair.items():
+                if isinstance(value, (tuple, list)) and len(value) == 2:
+                    kw[name] = value[i]
+                elif isinstance(value, (tuple, list)):
+                    raise ValueError(f"{name} must be a pair (one per agent), got {value!r}")
+                else:
+                    kw[name] = value
+            if "eta" in kw:
+                kw.setdefault("k", None)  # eta given: k follows from mu/2/eta
+            elif "k" in kw or "mu" in kw:
+                kw["eta"] = None  # k kept (or given): eta follows from mu/2/k
+            agents[i] = dataclasses.replace(agents[i], **kw)
+    if "n_dof" in overrides and "sensing" not in pair:
+        # the paper's bias has n components: re-derive the default sensing for this n
+        agents = [
+            dataclasses.replace(a, sensing=None)
+            if base.agents[i].sensing == paper_sensing(base.n_dof)[i]
+            else a
+            for i, a in enumerate(agents)
+        ]
+    return dataclasses.replace(base, agents=tuple(agents), **overrides)

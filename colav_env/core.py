@@ -1,0 +1,401 @@
+"""The batched core: B scenes of two agents, stepped together.
+
+Every front (the PettingZoo env, the SB3 VecEnv) is a thin view of this class; the physics,
+the sensing and the per-substep controller exist here only.
+
+State arrays have the scene axis first: ``q, v, goal`` are (B, N, n) with N = 2 agents.
+Per policy step (``dt``), for each of ``substeps`` physics substeps of ``h = dt/substeps``:
+
+1. the controller maps (u^o, q, q̇, q_i − q̂_j, detected) to u (DESIGN §2), using the
+   measurement taken at the start of the substep;
+2. the exact zero-order-hold step integrates eq. (1);
+3. positions enter the delay history and each agent takes a fresh measurement
+   ``q̂_j = q_j + d_i`` from its sensing model.
+
+Randomness: scene b owns ``rngs[b]`` (a ``numpy.random.Generator``); scenario draws and
+sensing noise for that scene come from it alone, so a scene's trajectory does not depend on
+how many other scenes run beside it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from colav_env.config import EnvConfig
+from colav_env.dynamics import action_to_objective, damped_objective, zoh_step
+from colav_env.sensing import SensingContext
+
+__all__ = ["Controller", "DampedController", "BatchedCore", "StepOutput", "obs_dim"]
+
+N_AGENTS = 2
+
+
+class Controller(Protocol):
+    """Per-substep controller hook.
+
+    Called with arrays over all scenes: ``u_o, q, v, q_hat_rel`` (B, N, n) where
+    ``q_hat_rel[:, i] = q_i − q̂_j`` is agent i's *measured* relative position, and
+    ``detected`` (B, N) bool. Returns ``(u, ua_frac, in_conflict)``: the control (B, N, n)
+    [m/s²], ‖u^a‖/μ̄_i (B, N) in [0, 1], and whether the perceived distance is inside the
+    full-avoidance radius h_i (B, N) bool.
+    """
+
+    def __call__(
+        self,
+        u_o: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
+        q_hat_rel: np.ndarray,
+        detected: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+class DampedController:
+    """The default controller: eq. (2) with u^a ≡ 0, ``u = u^o − k_i q̇_i`` (no avoidance).
+
+    :param k: gains k_i, shape (N,) [1/s]
+    """
+
+    def __init__(self, k: np.ndarray) -> None:
+        self.k = np.asarray(k, dtype=float).reshape(N_AGENTS, 1)
+
+    def __call__(self, u_o, q, v, q_hat_rel, detected):
+        zeros = np.zeros(detected.shape)
+        return damped_objective(u_o, v, self.k), zeros, zeros.astype(bool)
+
+
+def obs_dim(n: int) -> int:
+    """Observation length for n DOF: goal-relative position, velocity, measured relative
+    position of the other agent (n each), the detection flag and a 2-way agent one-hot."""
+    return 3 * n + 1 + N_AGENTS
+
+
+@dataclass
+class StepOutput:
+    """Arrays produced by one policy step over all scenes (see :meth:`BatchedCore.step`)."""
+
+    obs: np.ndarray  # (B, N, obs_dim) float32
+    reward: np.ndarray  # (B, N) float
+    terminated: np.ndarray  # (B,) bool
+    truncated: np.ndarray  # (B,) bool
+    info: dict[str, np.ndarray]  # each (B, N) float
+
+
+class BatchedCore:
+    """B scenes of the two-agent system.
+
+    :param config: the environment configuration
+    :param n_scenes: B
+    """
+
+    def __init__(self, config: EnvConfig, n_scenes: int = 1) -> None:
+        if not (isinstance(n_scenes, (int, np.integer)) and n_scenes >= 1):
+            raise ValueError(f"n_scenes must be an int >= 1, got {n_scenes!r}")
+        self.config = config
+        self.B = B = int(n_scenes)
+        self.n = n = config.n_dof
+        self.h = config.h
+        self.substeps = config.substeps
+        agents = config.agents
+        self.mu_bar = np.array([a.mu_bar for a in agents])
+        self.k = np.array([a.k for a in agents])
+        self.eta = np.array([a.eta for a in agents])
+        self.R = np.array([a.R for a in agents])
+        self.delta = np.array(config.delta)
+        self.models = [a.sensing for a in agents]
+        self.n_uniform = [m.n_uniform(n) for m in self.models]
+        self.H = 1 + max(m.history_substeps(self.h) for m in self.models)
+        self.r = config.r
+        self.r_star = config.r_star
+        #: starts must be farther apart than this (the shield raises it to its r̄_i)
+        self.hypothesis_radius: float | None = None
+        self.controller: Controller = DampedController(self.k)
+
+        self.q = np.zeros((B, N_AGENTS, n))
+        self.v = np.zeros((B, N_AGENTS, n))
+        self.goal = np.zeros((B, N_AGENTS, n))
+        self.hist = np.zeros((self.H, B, N_AGENTS, n))
+        self.ptr = 0
+        self.q_meas = np.zeros((B, N_AGENTS, n))  # agent i's measurement of agent j's position
+        self.err_norm = np.zeros((B, N_AGENTS))  # ‖d_i‖ of the latest measurement
+        self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
+        self.min_dist = np.full(B, np.inf)
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(B)]
+        self._id = np.eye(N_AGENTS)
+
+    # ------------------------------------------------------------------ controller hook
+    def set_controller(self, controller: Controller | None) -> None:
+        """Install the per-substep controller (``None`` restores the default)."""
+        self.controller = DampedController(self.k) if controller is None else controller
+
+    # ------------------------------------------------------------------ measurement
+    def _measure(self, idx, uniforms: np.ndarray) -> None:
+        """Fresh measurements for scenes ``idx`` from ``uniforms`` (len(idx), sum n_uniform)."""
+        q, v = self.q[idx], self.v[idx]
+        hist_ptr = self.ptr
+        off = 0
+        for i, model in enumerate(self.models):
+            j = 1 - i
+            k_u = self.n_uniform[i]
+            ctx = SensingContext(
+                q_self=q[:, i],
+                v_self=v[:, i],
+                q_other=q[:, j],
+                v_other=v[:, j],
+                past_other=lambda k, j=j: self.hist[(hist_ptr - k) % self.H][idx][:, j],
+                uniform=uniforms[:, off : off + k_u],
+                h=self.h,
+            )
+            off += k_u
+            d = np.asarray(model.error(ctx), dtype=float)
+            if d.shape != q[:, j].shape:
+                raise ValueError(
+                    f"sensing model of agent_{i} returned shape {d.shape}, expected {q[:, j].shape}"
+                )
+            self.q_meas[idx, i] = q[:, j] + d
+            self.err_norm[idx, i] = np.linalg.norm(d, axis=-1)
+
+    def _draw(self, scenes: Sequence[int], rows: int) -> np.ndarray:
+        """U[0,1) draws (rows, len(scenes), K) from each scene's own Generator."""
+        K = sum(self.n_uniform)
+        out = np.empty((rows, len(scenes), K))
+        if K:
+            for col, b in enumerate(scenes):
+                out[:, col] = self.rngs[b].random((rows, K))
+        return out
+
+    # ------------------------------------------------------------------ reset
+    def seed(self, seeds: Sequence[int | None]) -> None:
+        """Give scene b a new Generator ``default_rng(seeds[b])``."""
+        if len(seeds) != self.B:
+            raise ValueError(f"need {self.B} seeds, got {len(seeds)}")
+        self.rngs = [np.random.default_rng(s) for s in seeds]
+
+    def _draw_random_scenario(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Starts and goals whose straight paths cross at a common point (so they interact).
+
+        Each agent's path is a line through a crossing point c, uniform in the central half of
+        the arena, in a uniform random direction; start and goal lie 0.4–0.9 arena
+        half-widths before and after c. Draws are rejected until starts and goals are inside
+        the arena and farther apart than the start clearance.
+        """
+        cfg, n = self.config, self.n
+        L = cfg.arena
+        clearance = self._start_clearance()
+        for _ in range(200):
+            m = 64  # candidates per round, vectorized
+            c = rng.uniform(-L / 2, L / 2, size=(m, 1, n))
+            d = rng.standard_normal((m, N_AGENTS, n))
+            d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+            s = rng.uniform(0.4 * L, 0.9 * L, size=(m, N_AGENTS, 1))
+            g = rng.uniform(0.4 * L, 0.9 * L, size=(m, N_AGENTS, 1))
+            start, goal = c - s * d, c + g * d
+            ok = (
+                (np.abs(start) <= L).all(axis=(1, 2))
+                & (np.abs(goal) <= L).all(axis=(1, 2))
+                & (np.linalg.norm(start[:, 0] - start[:, 1], axis=-1) > clearance)
+                & (np.linalg.norm(goal[:, 0] - goal[:, 1], axis=-1) > clearance)
+            )
+            hits = np.flatnonzero(ok)
+            if hits.size:
+                return start[hits[0]], goal[hits[0]]
+        raise RuntimeError(
+            f"could not draw a random scenario with starts and goals {clearance} m apart in "
+            f"an arena of half-width {L} m; enlarge `arena` or lower `start_min_distance`"
+        )
+
+    def _start_clearance(self) -> float:
+        c = self.config.start_min_distance
+        return c if self.hypothesis_radius is None else max(c, self.hypothesis_radius)
+
+    def _check_start(self, q0: np.ndarray, v0: np.ndarray, what: str) -> None:
+        dist = float(np.linalg.norm(q0[0] - q0[1]))
+        if self.hypothesis_radius is not None and not dist > self.hypothesis_radius:
+            raise ValueError(
+                f"{what}: initial distance {dist:.4g} m is inside the conflict region; "
+                f"Theorem 4.1 needs it > max r_bar_i = {self.hypothesis_radius:.4g} m"
+            )
+        if not dist > self.r_star:
+            raise ValueError(f"{what}: initial distance {dist:.4g} m <= r_star = {self.r_star}")
+        speed = np.linalg.norm(v0, axis=-1)
+        for i in range(N_AGENTS):
+            if not speed[i] <= self.eta[i]:
+                raise ValueError(
+                    f"{what}: agent_{i} initial speed {speed[i]:.4g} m/s exceeds "
+                    f"eta_{i} = {self.eta[i]:.4g} m/s (Lemma 3.1 needs ||q'(0)|| <= eta)"
+                )
+
+    def reset_scenes(self, scenes: Sequence[int], options: dict | None = None) -> None:
+        """Start new episodes in ``scenes`` from the configured scenario.
+
+        ``options`` may fix the initial state instead: ``{"q": (N, n), "v": (N, n),
+        "goal": (N, n)}`` in metres and m/s (``v`` defaults to rest, ``goal`` to the
+        scenario's). The theorem's hypotheses are checked for fixed starts (ValueError).
+        """
+        scenes = list(scenes)
+        n = self.n
+        for b in scenes:
+            rng = self.rngs[b]
+            if self.config.scenario == "paper":
+                q0 = np.array([np.full(n, -8.0), np.full(n, 8.0)])
+                g0 = q0[::-1].copy()
+            else:
+                q0, g0 = self._draw_random_scenario(rng)
+            v0 = np.zeros((N_AGENTS, n))
+            if options:
+                unknown = set(options) - {"q", "v", "goal"}
+                if unknown:
+                    raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use q, v, goal")
+                q0 = self._option(options, "q", q0)
+                v0 = self._option(options, "v", v0)
+                g0 = self._option(options, "goal", g0)
+            if options or self.config.scenario == "paper":
+                self._check_start(
+                    q0, v0, f"scenario {self.config.scenario!r}" if not options else "reset options"
+                )
+            self.q[b], self.v[b], self.goal[b] = q0, v0, g0
+            self.hist[:, b] = q0  # at rest at the start before t = 0
+            self.t[b] = 0
+            self.min_dist[b] = np.linalg.norm(q0[0] - q0[1])
+        u = self._draw(scenes, 1)[0]
+        self._measure(scenes, u)
+
+    def _option(self, options: dict, key: str, default: np.ndarray) -> np.ndarray:
+        if key not in options:
+            return default
+        val = np.asarray(options[key], dtype=float)
+        if val.shape != default.shape or not np.isfinite(val).all():
+            raise ValueError(
+                f"reset option {key!r} must be finite with shape {default.shape}, got "
+                f"{val.tolist()!r}"
+            )
+        return val.copy()
+
+    # ------------------------------------------------------------------ step
+    def detected(self) -> np.ndarray:
+        """(B, N) bool: agent i detects j when their true distance is ≤ R_i."""
+        dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
+        return dist[:, None] <= self.R[None, :]
+
+    def step(self, actions: np.ndarray) -> StepOutput:
+        """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
+
+        The caller validates the actions (finite, right shape); this method assumes them.
+        """
+        cfg = self.config
+        B, S, h = self.B, self.substeps, self.h
+        u_o = action_to_objective(actions, self.mu_bar[:, None])
+        goal_before = np.linalg.norm(self.goal - self.q, axis=-1)
+        U = self._draw(range(B), S)
+        step_min = np.full(B, np.inf)
+        active = np.zeros((B, N_AGENTS))
+        avoid = np.zeros((B, N_AGENTS))
+        conflict = np.zeros((B, N_AGENTS), dtype=bool)
+        detected = self.detected()
+        for s in range(S):
+            q_hat_rel = self.q - self.q_meas
+            u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
+            zoh_step(self.q, self.v, u, h)
+            self.ptr = (self.ptr + 1) % self.H
+            self.hist[self.ptr] = self.q
+            self._measure(slice(None), U[s])
+            dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
+            detected = dist[:, None] <= self.R[None, :]
+            np.minimum(step_min, dist, out=step_min)
+            active += frac > 0
+            np.maximum(avoid, frac, out=avoid)
+            conflict |= conf
+        self.t += 1
+        np.minimum(self.min_dist, step_min, out=self.min_dist)
+
+        w = cfg.reward
+        goal_after = np.linalg.norm(self.goal - self.q, axis=-1)
+        speed = np.linalg.norm(self.v, axis=-1)
+        at_goal = (goal_after <= cfg.goal_tolerance) & (speed <= cfg.speed_tolerance)
+        success = at_goal.all(axis=1)
+        collision = step_min <= self.r_star
+        reward = (
+            w.progress * (goal_before - goal_after)
+            + w.success * success[:, None]
+            - w.collision * collision[:, None]
+            - w.effort * np.sum(actions**2, axis=-1)
+            - w.time
+        )
+        terminated = success | collision
+        truncated = (self.t >= cfg.max_cycles) & ~terminated
+        info = {
+            "distance": np.repeat(dist[:, None], N_AGENTS, axis=1),
+            "min_distance": np.repeat(self.min_dist[:, None], N_AGENTS, axis=1),
+            "measured_distance": np.linalg.norm(self.q - self.q_meas, axis=-1),
+            "collision": np.repeat(collision[:, None], N_AGENTS, axis=1).astype(float),
+            "cost": np.repeat((step_min <= self.r)[:, None], N_AGENTS, axis=1).astype(float),
+            "detected": detected.astype(float),
+            "at_goal": at_goal.astype(float),
+            "shield_active": active / S,
+            "avoidance": avoid,
+            "in_conflict": conflict.astype(float),
+        }
+        return StepOutput(self.observations(), reward, terminated, truncated, info)
+
+    # ------------------------------------------------------------------ views
+    def reset_info(self) -> dict[str, np.ndarray]:
+        """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s."""
+        dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
+        zeros = np.zeros((self.B, N_AGENTS))
+        goal = np.linalg.norm(self.goal - self.q, axis=-1)
+        at_goal = (goal <= self.config.goal_tolerance) & (
+            np.linalg.norm(self.v, axis=-1) <= self.config.speed_tolerance
+        )
+        return {
+            "distance": np.repeat(dist[:, None], N_AGENTS, axis=1),
+            "min_distance": np.repeat(self.min_dist[:, None], N_AGENTS, axis=1),
+            "measured_distance": np.linalg.norm(self.q - self.q_meas, axis=-1),
+            "collision": zeros.copy(),
+            "cost": zeros.copy(),
+            "detected": self.detected().astype(float),
+            "at_goal": at_goal.astype(float),
+            "shield_active": zeros.copy(),
+            "avoidance": zeros.copy(),
+            "in_conflict": zeros.copy(),
+        }
+
+    def observations(self) -> np.ndarray:
+        """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""
+        n = self.n
+        det = self.detected()
+        obs = np.empty((self.B, N_AGENTS, obs_dim(n)), dtype=np.float32)
+        obs[..., 0:n] = self.goal - self.q
+        obs[..., n : 2 * n] = self.v
+        obs[..., 2 * n : 3 * n] = np.where(det[..., None], self.q_meas - self.q, 0.0)
+        obs[..., 3 * n] = det
+        obs[..., 3 * n + 1 :] = self._id
+        return obs
+
+    def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Low/high of one agent's observation: every reachable observation lies inside.
+
+        Positions relative to the goal stay within the start-goal span plus the distance an
+        agent can cover at speed η in ``max_cycles`` steps; measured relative positions
+        (only reported within R_i) within R_i + Δ_i; speeds within η_i (Lemma 3.1; the
+        discrete bound holds because k_i h ≤ 1). 1% slack absorbs float32 rounding.
+        """
+        cfg, n = self.config, self.n
+        span = 2 * max(cfg.arena, 8.0) * np.sqrt(n)
+        travel = float(self.eta.max()) * cfg.dt * cfg.max_cycles
+        high = np.empty(obs_dim(n), dtype=np.float32)
+        high[0:n] = 1.01 * (span + travel)
+        high[n : 2 * n] = 1.01 * float(self.eta.max())
+        high[2 * n : 3 * n] = 1.01 * float(np.max(self.R + self.delta))
+        high[3 * n :] = 1.0
+        low = -high
+        low[3 * n :] = 0.0
+        return low, high
+
+    def state(self) -> np.ndarray:
+        """(B, N*3n) float32: per agent in order its position, velocity and goal."""
+        s = np.concatenate([self.q, self.v, self.goal], axis=-1)
+        return s.reshape(self.B, -1).astype(np.float32)

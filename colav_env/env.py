@@ -1,0 +1,282 @@
+"""The PettingZoo parallel front of the batched core (the B = 1 case of the same code)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from colav_env.config import EnvConfig, make_config
+from colav_env.core import N_AGENTS, BatchedCore
+
+__all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "SHIELD_INFO_KEYS", "validate_actions"]
+
+#: info keys of the plain env, present at reset and at every step, each a float
+BASE_INFO_KEYS = (
+    "distance",
+    "min_distance",
+    "measured_distance",
+    "collision",
+    "cost",
+    "detected",
+    "at_goal",
+)
+#: info keys an :class:`shields.AvoidanceShield` adds
+SHIELD_INFO_KEYS = ("shield_active", "avoidance", "in_conflict")
+
+
+def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:
+    """Check a parallel action dict and stack it to (N, n) float64.
+
+    Raises ``ValueError`` naming the agent and the value for a missing or unknown agent, a
+    wrong shape, or a non-finite entry. Nothing is modified.
+    """
+    if not isinstance(actions, dict):
+        raise ValueError(f"actions must be a dict agent -> array, got {type(actions).__name__}")
+    missing = [a for a in agents if a not in actions]
+    extra = [a for a in actions if a not in agents]
+    if missing or extra:
+        raise ValueError(
+            f"actions must have exactly the live agents {agents}: missing {missing}, "
+            f"unexpected {extra}"
+        )
+    out = np.empty((len(agents), n))
+    for i, agent in enumerate(agents):
+        try:
+            a = np.asarray(actions[agent], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action of {agent} is not numeric: {actions[agent]!r}") from exc
+        if a.shape != (n,):
+            raise ValueError(f"action of {agent} must have shape ({n},), got {a.shape}: {a!r}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action of {agent} must be finite, got {a.tolist()}")
+        out[i] = a
+    return out
+
+
+class ColavParallelEnv(ParallelEnv):
+    """Two double-integrator agents that must cross paths safely while sensing each other
+    with bounded error — the system of "Collision Avoidance Control with Sensing
+    Uncertainties" (eqs. 1–5) as a PettingZoo parallel environment.
+
+    ## Description
+    Agents ``agent_0`` and ``agent_1`` are n-DOF double integrators q̈_i = u_i (eq. 1). Agent
+    i measures agent j at q̂_j = q_j + d_i with ‖d_i‖ ≤ Δ_i (its sensing model) and only while
+    their true distance is ≤ R_i (the detection radius). Each policy step (``dt``) runs
+    ``substeps`` physics substeps; at every substep the controller turns the policy's
+    objective control u_i^o into u_i. The default controller is eq. (2) without avoidance,
+    u_i = u_i^o − k_i q̇_i, which keeps ‖q̇_i‖ ≤ η_i = μ̄_i/k_i (Lemma 3.1) but avoids
+    nothing; :class:`shields.AvoidanceShield` installs the paper's full law.
+
+    ## Action space
+    ``Box(-1, 1, (n,), float32)`` per agent, mapped to u_i^o = μ̄_i · a / max(1, ‖a‖) with
+    μ̄_i = μ_i/2 [m/s²]. A non-finite or wrongly shaped action, or a missing agent, raises
+    ``ValueError`` and leaves the state untouched.
+
+    ## Observation space
+    ``Box(low, high, (3n + 3,), float32)``, the same object for both agents:
+
+    | index         | meaning                                                    | units |
+    |---------------|------------------------------------------------------------|-------|
+    | 0 … n−1       | own goal minus own position, g_i − q_i                      | m     |
+    | n … 2n−1      | own velocity q̇_i (‖·‖ ≤ η_i)                                | m/s   |
+    | 2n … 3n−1     | measured relative position q̂_j − q_i; zeros when undetected | m     |
+    | 3n            | 1 if agent j is detected (true distance ≤ R_i) else 0       | –     |
+    | 3n+1, 3n+2    | one-hot agent index (agent_0, agent_1) for a shared policy  | –     |
+
+    ``state()`` / ``state_space``: ``Box((6n,), float32)``, the true global state: per agent
+    in order position (n), velocity (n), goal (n).
+
+    ## Rewards (per agent, weights in :class:`colav_env.RewardConfig`)
+    progress · (decrease of the own distance to goal) + success · [both at goal]
+    − collision · [collision] − effort · ‖a‖² − time.
+
+    ## Episode end
+    All agents terminate on a collision (true distance ≤ r* at any substep) or on success
+    (both within ``goal_tolerance`` of their goals and slower than ``speed_tolerance``);
+    all are truncated after ``max_cycles`` policy steps.
+
+    ## Infos (per agent, floats, identical keys at reset and every step)
+    ``distance`` true distance at the end of the step [m]; ``min_distance`` minimum true
+    distance over every substep so far this episode [m]; ``measured_distance`` ‖q_i − q̂_j‖
+    of the latest measurement [m]; ``collision`` 1 if the true distance was ≤ r* in the step;
+    ``cost`` 1 if it was ≤ r (the avoidance region Ω, the safe-RL cost signal);
+    ``detected``; ``at_goal``. A shield adds ``shield_active``, ``avoidance`` and
+    ``in_conflict``.
+
+    ## Starting state
+    ``scenario="random"``: straight paths through a common random point, starts and goals
+    in the arena and farther apart than ``start_min_distance`` (and than the shield's r̄_i),
+    at rest. ``scenario="paper"``: Sec. V, q_1(0) = −q_2(0) = (−8, −8) m, goals swapped, at
+    rest. ``reset(options={"q": ..., "v": ..., "goal": ...})`` fixes the state; the theorem's
+    hypotheses are then checked.
+
+    ## Arguments
+    ``parallel_env(render_mode=None, config=None, **options)``: ``config`` an
+    :class:`colav_env.EnvConfig`; options override its fields (``dt``, ``substeps``,
+    ``max_cycles``, ``scenario``, ``n_dof``, ``r_star``, ``reward``, ...) or give per-agent
+    pairs (``mu``, ``k`` or ``eta``, ``R``, ``sensing``). Defaults: the paper's Sec. V.
+
+    ## Version history
+    * v0: initial release.
+
+    ## Example
+    >>> from colav_env import colav_v0
+    >>> env = colav_v0.parallel_env(scenario="paper")
+    >>> obs, infos = env.reset(seed=0)
+    >>> obs["agent_0"].shape
+    (9,)
+    >>> actions = {a: env.action_space(a).sample() for a in env.agents}
+    >>> obs, rewards, terms, truncs, infos = env.step(actions)
+    >>> sorted(infos["agent_0"])[:3]
+    ['at_goal', 'collision', 'cost']
+    """
+
+    metadata = {
+        "name": "colav_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 20,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self, render_mode: str | None = None, config: EnvConfig | None = None, **options: Any
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.config = make_config(config, **options)
+        self.render_mode = render_mode
+        self.core = BatchedCore(self.config, n_scenes=1)
+        self.possible_agents = [f"agent_{i}" for i in range(N_AGENTS)]
+        self.agents: list[str] = []
+        n = self.config.n_dof
+        low, high = self.core.obs_bounds()
+        self._obs_space = spaces.Box(low, high, dtype=np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = {a: self._act_space for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (N_AGENTS * 3 * n,), dtype=np.float32)
+        self.info_keys: tuple[str, ...] = BASE_INFO_KEYS
+        #: (r, r_bar) drawn as Ω and W_i; set by a shield
+        self.render_regions: tuple[float, np.ndarray] | None = None
+        self._trail: list[np.ndarray] = []
+        self._viewer = None
+        self._collided = False
+
+    # ------------------------------------------------------------------ attributes
+    @property
+    def dt(self) -> float:
+        """Policy step [s]."""
+        return self.config.dt
+
+    @property
+    def substeps(self) -> int:
+        """Physics substeps per policy step."""
+        return self.config.substeps
+
+    @property
+    def delta(self) -> tuple[float, float]:
+        """Δ_i implied by the sensing models [m]."""
+        return self.config.delta
+
+    @property
+    def time(self) -> float:
+        """Seconds since reset."""
+        return float(self.core.t[0]) * self.config.dt
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.core.seed([seed])
+        self.core.reset_scenes([0], options)
+        self.agents = list(self.possible_agents)
+        self._trail = [self.core.q[0].copy()]
+        self._collided = False
+        info = self.core.reset_info()
+        return self._obs(), self._infos(info)
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        a = validate_actions(actions, self.agents, self.config.n_dof)
+        out = self.core.step(a[None])
+        self._trail.append(self.core.q[0].copy())
+        self._collided = bool(out.info["collision"][0, 0])
+        obs = self._obs(out.obs)
+        rewards = {agent: float(out.reward[0, i]) for i, agent in enumerate(self.agents)}
+        term = bool(out.terminated[0])
+        trunc = bool(out.truncated[0])
+        terms = {agent: term for agent in self.agents}
+        truncs = {agent: trunc for agent in self.agents}
+        infos = self._infos(out.info)
+        if term or trunc:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terms, truncs, infos
+
+    def _obs(self, obs: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        obs = self.core.observations() if obs is None else obs
+        return {agent: obs[0, i] for i, agent in enumerate(self.possible_agents)}
+
+    def _infos(self, info: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+        return {
+            agent: {k: float(info[k][0, i]) for k in self.info_keys}
+            for i, agent in enumerate(self.possible_agents)
+        }
+
+    def state(self) -> np.ndarray:
+        return self.core.state()[0]
+
+    # ------------------------------------------------------------------ rendering
+    def _scene(self):
+        from colav_env.render import RenderScene
+
+        cfg = self.config
+        reach = max(cfg.arena, 8.0) + 2.0
+        r, r_bar = self.render_regions if self.render_regions is not None else (None, None)
+        return RenderScene(
+            positions=self.core.q[0].copy(),
+            goals=self.core.goal[0].copy(),
+            trails=np.array(self._trail),
+            measured=self.core.q_meas[0].copy(),
+            r_star=cfg.r_star,
+            r=r,
+            r_bar=None if r_bar is None else np.asarray(r_bar),
+            R=self.core.R.copy(),
+            extent=(-reach, reach, -reach, reach),
+            time=self.time,
+            collided=self._collided,
+        )
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn("render() called without render_mode; returning None")
+            return None
+        from colav_env.render import HumanViewer, render_rgb
+
+        frame = render_rgb(self._scene())
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer(fps=self.metadata["render_fps"])
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
