@@ -19,6 +19,7 @@ how many other scenes run beside it.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -61,7 +62,7 @@ class DampedController:
     """
 
     def __init__(self, k: np.ndarray) -> None:
-        self.k = np.asarray(k, dtype=float).reshape(N_AGENTS, 1)
+        self.k = np.asarray(k, dtype=float).reshape(N_AGENTS)
 
     def __call__(self, u_o, q, v, q_hat_rel, detected):
         zeros = np.zeros(detected.shape)
@@ -247,9 +248,13 @@ class BatchedCore:
                 q0, g0 = self._draw_random_scenario(rng)
             v0 = np.zeros((N_AGENTS, n))
             if options:
+                options = dict(options)
                 unknown = set(options) - {"q", "v", "goal"}
-                if unknown:
-                    raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use q, v, goal")
+                if unknown:  # other wrappers' options pass through; say so, once per call
+                    warnings.warn(
+                        f"colav ignores reset option(s) {sorted(unknown)}; it reads q, v, goal",
+                        stacklevel=3,
+                    )
                 q0 = self._option(options, "q", q0)
                 v0 = self._option(options, "v", v0)
                 g0 = self._option(options, "goal", g0)
@@ -288,7 +293,7 @@ class BatchedCore:
         """
         cfg = self.config
         B, S, h = self.B, self.substeps, self.h
-        u_o = action_to_objective(actions, self.mu_bar[:, None])
+        u_o = action_to_objective(actions, self.mu_bar)
         goal_before = np.linalg.norm(self.goal - self.q, axis=-1)
         U = self._draw(range(B), S)
         step_min = np.full(B, np.inf)

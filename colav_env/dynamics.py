@@ -1,7 +1,8 @@
 """Pure functions of the double-integrator dynamics (eq. 1) and the action map.
 
-Shapes: a leading batch ``...`` (the core uses (B, N, n)); per-agent parameters broadcast
-against the batch without its last axis, e.g. shape (N, 1) against (B, N, n).
+Shapes: vectors are (..., n) with a leading batch ``...`` (the core uses (B, N, n));
+per-agent parameters broadcast against ``...``, e.g. shape (N,) against (B, N) — the same
+convention as :mod:`shields.law`.
 """
 
 from __future__ import annotations
@@ -32,11 +33,14 @@ def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray
     direction is reachable at full authority.
 
     :param a: actions (..., n), unitless
-    :param mu_bar: μ̄_i [m/s²], broadcastable to (..., 1)
+    :param mu_bar: μ̄_i [m/s²], broadcastable to ``...``
     :return: u^o (..., n) [m/s²]
     """
-    norm = np.linalg.norm(a, axis=-1, keepdims=True)
-    return np.asarray(mu_bar) * a / np.maximum(1.0, norm)
+    a = np.asarray(a, dtype=float)
+    # ‖a‖ as m‖a/m‖ (m = max|a_k|): no overflow for huge finite actions
+    m = np.max(np.abs(a), axis=-1, keepdims=True)
+    norm = m * np.linalg.norm(a / np.where(m > 0, m, 1.0), axis=-1, keepdims=True)
+    return np.asarray(mu_bar, dtype=float)[..., None] * a / np.maximum(1.0, norm)
 
 
 def damped_objective(u_o: np.ndarray, v: np.ndarray, k: np.ndarray | float) -> np.ndarray:
@@ -44,6 +48,6 @@ def damped_objective(u_o: np.ndarray, v: np.ndarray, k: np.ndarray | float) -> n
 
     :param u_o: objective controls (..., n) [m/s²]
     :param v: velocities (..., n) [m/s]
-    :param k: gains k_i [1/s], broadcastable to (..., 1)
+    :param k: gains k_i [1/s], broadcastable to ``...``
     """
-    return u_o - np.asarray(k) * v
+    return u_o - np.asarray(k, dtype=float)[..., None] * v

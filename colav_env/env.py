@@ -164,6 +164,8 @@ class ColavParallelEnv(ParallelEnv):
         self.info_keys: tuple[str, ...] = BASE_INFO_KEYS
         #: (r, r_bar) drawn as Ω and W_i; set by a shield
         self.render_regions: tuple[float, np.ndarray] | None = None
+        #: the installed shield (set by shields.AvoidanceShield), or None
+        self.shield = None
         self._trail: list[np.ndarray] = []
         self._viewer = None
         self._collided = False
@@ -250,7 +252,7 @@ class ColavParallelEnv(ParallelEnv):
             positions=self.core.q[0].copy(),
             goals=self.core.goal[0].copy(),
             trails=np.array(self._trail),
-            measured=self.core.q_meas[0].copy(),
+            measured=np.where(self.core.detected()[0][:, None], self.core.q_meas[0], np.nan),
             r_star=cfg.r_star,
             r=r,
             r_bar=None if r_bar is None else np.asarray(r_bar),

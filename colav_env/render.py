@@ -1,0 +1,585 @@
+"""Drawing of a colav scene: RGB frames, a live viewer and animated GIFs. No physics here.
+
+The picture follows the paper's Fig. 1 and Fig. 4: around each agent ``i`` (a filled disc in
+its colour) the Antitarget radius ``r*`` is a light filled disc, the Avoidance Region Omega
+(radius ``r``) a bold circle, the Conflict Region W_i (radius ``r̄_i``) a thin circle and the
+Detection Region D_i (radius ``R_i``) a dashed circle. Goals are crosses, past positions a
+polyline, and each agent's (noisy) measurement of the other agent a small hollow marker in
+the observer's colour.
+
+The regions are sets of *relative* positions (``‖q_i - q_j‖ ≤ ρ``); drawing a circle of
+radius ρ centred on agent ``i`` shows where agent ``j`` must not be.
+
+Conventions:
+
+- World coordinates are metres; ``extent = (xmin, xmax, ymin, ymax)`` is mapped onto the
+  canvas with equal aspect, centred, the rest letterboxed in light grey; +y points up.
+- ``n >= 3`` DOF: the projection onto the first two axes ``(q[0], q[1])`` is drawn (circles
+  are the projected regions' outlines only for motion in that plane). ``n == 1``: the single
+  axis is drawn horizontally at y = 0.
+- Geometry outside the canvas is culled analytically (circles are drawn only on their
+  visible arcs), so agents far outside ``extent`` cost nothing and never stall the drawing.
+- Everything is deterministic: the same scene and size give byte-identical frames.
+
+Only numpy and Pillow are needed; :class:`HumanViewer` imports matplotlib lazily (it is part
+of the optional ``train`` extra).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+__all__ = ["AGENT_COLORS", "HumanViewer", "RenderScene", "render_rgb", "save_gif"]
+
+#: RGB colour of agent i is ``AGENT_COLORS[i % len(AGENT_COLORS)]`` (agent_0 blue, agent_1
+#: orange, as matplotlib's tab10).
+AGENT_COLORS: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+)
+
+_WHITE = (255, 255, 255)
+_LETTERBOX = (232, 232, 232)
+_GRID = (222, 222, 222)
+_TEXT = (20, 20, 20)
+_RED = (214, 39, 40)
+
+_GRID_STEP_M = 2.0  # grid spacing [m]; doubled until lines are >= _GRID_MIN_PX apart
+_GRID_MIN_PX = 8.0
+_R_STAR_ALPHA = 0.35  # opacity of the antitarget disc
+_COLLISION_TINT = 0.18  # opacity of the red wash over a collided frame
+_DASH_PERIOD_PX = 14.0  # dash + gap length along a Detection circle [px]
+_DASH_DUTY = 0.55  # fraction of a period that is drawn
+_ARC_STEP_PX = 3.0  # polyline step along circles [px]
+_MAX_ARC_POINTS = 4096
+
+
+# --------------------------------------------------------------------------------------
+# Scene
+# --------------------------------------------------------------------------------------
+
+
+def _as_array(name: str, value: Any, shape: tuple[int | None, ...], shape_doc: str) -> np.ndarray:
+    """Return ``value`` as a read-only float64 copy whose shape matches ``shape`` (None = any)."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"RenderScene.{name} must be a numeric array of shape {shape_doc}: {exc}"
+        ) from exc
+    ok = arr.ndim == len(shape) and all(
+        want is None or got == want for got, want in zip(arr.shape, shape, strict=True)
+    )
+    if not ok:
+        raise ValueError(f"RenderScene.{name} must have shape {shape_doc}, got {arr.shape}")
+    arr.flags.writeable = False
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"RenderScene.{name} must be finite, got {arr}")
+
+
+def _check_radius(name: str, value: Any) -> float:
+    x = float(value)
+    if not (math.isfinite(x) and x > 0.0):
+        raise ValueError(f"RenderScene.{name} must be a finite radius > 0 [m], got {x}")
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class RenderScene:
+    """One frame's worth of state to draw. ``N`` agents, ``n`` DOF, ``T`` trail samples.
+
+    Array fields are copied to read-only float64 arrays and validated on construction; a
+    wrong shape raises ``ValueError`` naming the field and the shape received.
+
+    :param positions: (N, n) true positions q_i [m].
+    :param goals: (N, n) goal positions [m], drawn as crosses.
+    :param trails: (T, N, n) past positions [m], oldest first; ``T = 0`` draws no trail.
+    :param measured: (N, n) or None. Row i is agent i's measured position q̂_j of the other
+        agent [m], drawn as a hollow marker in agent i's colour. A row that is entirely NaN
+        means "agent i has no measurement" (e.g. the other agent is outside D_i) and is not
+        drawn; a partially non-finite row is an error.
+    :param r_star: antitarget radius r* > 0 [m] (light filled disc around each agent).
+    :param r: avoidance radius r [m] (bold circle, Omega), or None when no shield runs.
+    :param r_bar: (N,) conflict radii r̄_i [m] (thin circles, W_i), or None.
+    :param R: (N,) detection radii R_i [m] (dashed circles, D_i); ``inf`` (unlimited
+        sensing) is allowed and not drawn.
+    :param extent: (xmin, xmax, ymin, ymax) [m] of the world window drawn.
+    :param time: simulation time [s], shown as text.
+    :param collided: when true the frame is tinted red and outlined in red.
+    """
+
+    positions: np.ndarray
+    goals: np.ndarray
+    trails: np.ndarray
+    measured: np.ndarray | None
+    r_star: float
+    r: float | None
+    r_bar: np.ndarray | None
+    R: np.ndarray
+    extent: tuple[float, float, float, float]
+    time: float
+    collided: bool
+
+    def __post_init__(self) -> None:
+        pos = _as_array("positions", self.positions, (None, None), "(N, n)")
+        if pos.ndim != 2 or pos.shape[0] < 1 or pos.shape[1] < 1:
+            raise ValueError(f"RenderScene.positions must have shape (N, n), got {pos.shape}")
+        n_agents, n_dof = pos.shape
+        vec = f"(N, n) = ({n_agents}, {n_dof})"
+        put = functools.partial(object.__setattr__, self)
+
+        put("positions", _as_array("positions", pos, (n_agents, n_dof), vec))
+        put("goals", _as_array("goals", self.goals, (n_agents, n_dof), vec))
+        trail_doc = f"(T, N, n) = (T, {n_agents}, {n_dof})"
+        put("trails", _as_array("trails", self.trails, (None, n_agents, n_dof), trail_doc))
+        for name in ("positions", "goals", "trails"):
+            _check_finite(name, getattr(self, name))
+
+        if self.measured is not None:
+            meas = _as_array("measured", self.measured, (n_agents, n_dof), vec)
+            missing = np.all(np.isnan(meas), axis=1)
+            if not np.all(np.isfinite(meas[~missing])):
+                raise ValueError(
+                    "RenderScene.measured rows must be finite, or all-NaN for 'no measurement'; "
+                    f"got {meas}"
+                )
+            put("measured", meas)
+
+        put("r_star", _check_radius("r_star", self.r_star))
+        if self.r is not None:
+            put("r", _check_radius("r", self.r))
+        radii = f"(N,) = ({n_agents},)"
+        if self.r_bar is not None:
+            r_bar = _as_array("r_bar", self.r_bar, (n_agents,), radii)
+            if not np.all(np.isfinite(r_bar) & (r_bar > 0.0)):
+                raise ValueError(f"RenderScene.r_bar must be finite radii > 0 [m], got {r_bar}")
+            put("r_bar", r_bar)
+        big_r = _as_array("R", self.R, (n_agents,), radii)
+        if not np.all(~np.isnan(big_r) & (big_r > 0.0)):
+            raise ValueError(f"RenderScene.R must be radii > 0 [m] (inf allowed), got {big_r}")
+        put("R", big_r)
+
+        ext = np.array(self.extent, dtype=np.float64)
+        if ext.shape != (4,):
+            raise ValueError(
+                f"RenderScene.extent must have shape (4,) = (xmin, xmax, ymin, ymax), "
+                f"got {ext.shape}"
+            )
+        xmin, xmax, ymin, ymax = (float(v) for v in ext)
+        if not (np.all(np.isfinite(ext)) and xmin < xmax and ymin < ymax):
+            raise ValueError(
+                "RenderScene.extent must be finite with xmin < xmax and ymin < ymax, "
+                f"got {(xmin, xmax, ymin, ymax)}"
+            )
+        put("extent", (xmin, xmax, ymin, ymax))
+
+        t = float(self.time)
+        if not math.isfinite(t):
+            raise ValueError(f"RenderScene.time must be finite [s], got {t}")
+        put("time", t)
+        put("collided", bool(self.collided))
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents N."""
+        return int(self.positions.shape[0])
+
+    @property
+    def n_dof(self) -> int:
+        """Degrees of freedom n per agent."""
+        return int(self.positions.shape[1])
+
+
+# --------------------------------------------------------------------------------------
+# Geometry helpers (pixel space: x right, y down)
+# --------------------------------------------------------------------------------------
+
+
+def _plane(q: np.ndarray) -> np.ndarray:
+    """(..., n) -> (..., 2): first two axes; n == 1 is padded with y = 0."""
+    if q.shape[-1] >= 2:
+        return q[..., :2]
+    return np.concatenate([q, np.zeros_like(q)], axis=-1)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """Metres -> plot-image pixels for an extent drawn at ``scale`` px/m."""
+
+    xmin: float
+    ymax: float
+    scale: float
+    width: int
+    height: int
+
+    def px(self, xy: np.ndarray) -> np.ndarray:
+        """(..., 2) metres -> (..., 2) float pixels."""
+        xy = np.asarray(xy, dtype=np.float64)
+        out = np.empty_like(xy)
+        out[..., 0] = (xy[..., 0] - self.xmin) * self.scale
+        out[..., 1] = (self.ymax - xy[..., 1]) * self.scale
+        return out
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        return self.width / 2.0, self.height / 2.0
+
+    @property
+    def half_diag(self) -> float:
+        return 0.5 * math.hypot(self.width, self.height)
+
+
+def _visible_arc(frame: _Frame, cx: float, cy: float, rho: float, margin: float):
+    """Angular window ``(phi, half_span)`` of the circle (c, rho) that can be on the image.
+
+    The image is enclosed by the disc of radius ``h`` = half diagonal + margin around its
+    centre C. A circle point at angle phi + theta has ``|p - C|^2 = rho^2 + d^2 -
+    2 rho d cos(theta)`` (d = |c - C|, phi the direction c -> C), so it can be visible only
+    when ``cos(theta) >= (rho^2 + d^2 - h^2) / (2 rho d)``. Returns None if no point can be.
+    """
+    if not (math.isfinite(rho) and rho > 0.0):
+        return None
+    ccx, ccy = frame.centre
+    h = frame.half_diag + margin
+    dx, dy = ccx - cx, ccy - cy
+    d = math.hypot(dx, dy)
+    if d <= 1e-12:
+        return (0.0, math.pi) if rho <= h else None
+    k = (rho * rho + d * d - h * h) / (2.0 * rho * d)
+    if k > 1.0:
+        return None
+    return math.atan2(dy, dx), math.acos(max(k, -1.0))
+
+
+def _arc_points(cx: float, cy: float, rho: float, a0: float, a1: float) -> list[tuple]:
+    n = int(min(_MAX_ARC_POINTS, max(8, math.ceil((a1 - a0) * rho / _ARC_STEP_PX)))) + 1
+    ang = np.linspace(a0, a1, n)
+    xs, ys = (cx + rho * np.cos(ang)).tolist(), (cy + rho * np.sin(ang)).tolist()
+    return list(zip(xs, ys, strict=True))
+
+
+def _circle(draw, frame, centre, rho, color, width: int) -> None:
+    """Solid circle outline, drawn on its visible arc only."""
+    cx, cy = float(centre[0]), float(centre[1])
+    arc = _visible_arc(frame, cx, cy, rho, margin=width + 2.0)
+    if arc is None:
+        return
+    phi, half = arc
+    draw.line(_arc_points(cx, cy, rho, phi - half, phi + half), fill=color, width=width)
+
+
+def _dashed_circle(draw, frame, centre, rho, color, width: int) -> None:
+    """Dashed circle outline: arc segments at fixed angles, so dashes don't crawl."""
+    cx, cy = float(centre[0]), float(centre[1])
+    arc = _visible_arc(frame, cx, cy, rho, margin=width + 2.0)
+    if arc is None:
+        return
+    phi, half = arc
+    n_dash = max(12, round(2.0 * math.pi * rho / _DASH_PERIOD_PX))
+    period = 2.0 * math.pi / n_dash
+    lo, hi = phi - half, phi + half
+    for k in range(math.floor(lo / period), math.ceil(hi / period) + 1):
+        a0 = max(k * period, lo)
+        a1 = min(k * period + _DASH_DUTY * period, hi)
+        if a1 > a0:
+            draw.line(_arc_points(cx, cy, rho, a0, a1), fill=color, width=width)
+
+
+def _clip_segments(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Liang-Barsky: clip segments p (S, 2, 2) to the box [lo, hi]; returns (S', 2, 2)."""
+    a, b = p[:, 0], p[:, 1]
+    d = b - a
+    t0 = np.zeros(len(p))
+    t1 = np.ones(len(p))
+    keep = np.ones(len(p), dtype=bool)
+    for ax in range(2):
+        for q_num, sign in ((a[:, ax] - lo[ax], -1.0), (hi[ax] - a[:, ax], 1.0)):
+            den = sign * d[:, ax]
+            parallel = den == 0.0
+            keep &= ~(parallel & (q_num < 0.0))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where(parallel, 0.0, q_num / np.where(parallel, 1.0, den))
+            t1 = np.where(~parallel & (den > 0.0), np.minimum(t1, t), t1)
+            t0 = np.where(~parallel & (den < 0.0), np.maximum(t0, t), t0)
+    keep &= t0 <= t1
+    a, d, t0, t1 = a[keep], d[keep], t0[keep], t1[keep]
+    return np.stack([a + t0[:, None] * d, a + t1[:, None] * d], axis=1)
+
+
+def _polyline(draw, frame, pts: np.ndarray, color, width: int) -> None:
+    """Polyline (M, 2) px, clipped segment by segment to the image (plus a margin)."""
+    if len(pts) < 2:
+        return
+    m = width + 2.0
+    lo = np.array([-m, -m])
+    hi = np.array([frame.width + m, frame.height + m])
+    segs = np.stack([pts[:-1], pts[1:]], axis=1)
+    inside = np.all((segs >= lo) & (segs <= hi), axis=(1, 2))
+    if np.all(inside):
+        draw.line([tuple(p) for p in pts.tolist()], fill=color, width=width, joint="curve")
+        return
+    for seg in _clip_segments(segs, lo, hi).tolist():
+        draw.line([tuple(seg[0]), tuple(seg[1])], fill=color, width=width)
+
+
+def _on_image(frame: _Frame, c: np.ndarray, rad: float) -> bool:
+    return bool(-rad <= c[0] <= frame.width + rad and -rad <= c[1] <= frame.height + rad)
+
+
+def _blend_disc(img: np.ndarray, c: np.ndarray, rho: float, color, alpha: float) -> None:
+    """Alpha-blend a filled disc into float image (H, W, 3) in place, 1-px soft edge."""
+    h, w = img.shape[:2]
+    x0, x1 = max(0, math.floor(c[0] - rho - 1)), min(w, math.ceil(c[0] + rho + 2))
+    y0, y1 = max(0, math.floor(c[1] - rho - 1)), min(h, math.ceil(c[1] + rho + 2))
+    if x0 >= x1 or y0 >= y1:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    dist = np.hypot(xx + 0.5 - c[0], yy + 0.5 - c[1])
+    cov = (np.clip(rho + 0.5 - dist, 0.0, 1.0) * alpha)[..., None]
+    patch = img[y0:y1, x0:x1]
+    img[y0:y1, x0:x1] = patch * (1.0 - cov) + np.asarray(color, dtype=np.float64) * cov
+
+
+def _lighter(color, t: float) -> tuple[int, int, int]:
+    """Mix ``color`` with white: t = 0 -> color, t = 1 -> white."""
+    return tuple(round(c + (255 - c) * t) for c in color)
+
+
+def _darker(color, t: float) -> tuple[int, int, int]:
+    return tuple(round(c * (1.0 - t)) for c in color)
+
+
+@functools.lru_cache(maxsize=1)
+def _font():
+    return ImageFont.load_default()
+
+
+def _grid(draw, frame: _Frame, extent, color, width: int) -> None:
+    xmin, xmax, ymin, ymax = extent
+    step = _GRID_STEP_M
+    while step * frame.scale < _GRID_MIN_PX:
+        step *= 2.0
+    for x in np.arange(math.ceil(xmin / step), math.floor(xmax / step) + 1) * step:
+        px = (x - xmin) * frame.scale
+        draw.line([(px, 0), (px, frame.height)], fill=color, width=width)
+    for y in np.arange(math.ceil(ymin / step), math.floor(ymax / step) + 1) * step:
+        py = (ymax - y) * frame.scale
+        draw.line([(0, py), (frame.width, py)], fill=color, width=width)
+
+
+# --------------------------------------------------------------------------------------
+# Public drawing API
+# --------------------------------------------------------------------------------------
+
+
+def render_rgb(scene: RenderScene, *, width: int = 600, height: int = 600) -> np.ndarray:
+    """Draw ``scene`` (Fig. 1/4 style) and return a uint8 RGB image of shape (height, width, 3).
+
+    :param scene: the validated scene.
+    :param width: image width [px], >= 16.
+    :param height: image height [px], >= 16.
+    :return: a fresh (height, width, 3) uint8 array; identical bytes for identical input.
+    """
+    if not isinstance(scene, RenderScene):
+        raise TypeError(f"render_rgb expects a RenderScene, got {type(scene).__name__}")
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 16:
+            raise ValueError(f"render_rgb {name} must be an int >= 16 [px], got {v!r}")
+    width, height = int(width), int(height)
+
+    xmin, xmax, ymin, ymax = scene.extent
+    scale = min(width / (xmax - xmin), height / (ymax - ymin))
+    pw = min(width, max(1, round((xmax - xmin) * scale)))
+    ph = min(height, max(1, round((ymax - ymin) * scale)))
+    frame = _Frame(xmin=xmin, ymax=ymax, scale=scale, width=pw, height=ph)
+    lw = max(1, round(min(width, height) / 600))  # line-width unit [px]
+
+    # 1. background, grid, translucent antitarget discs (numpy blend)
+    plot = Image.new("RGB", (pw, ph), _WHITE)
+    draw = ImageDraw.Draw(plot)
+    _grid(draw, frame, scene.extent, _GRID, lw)
+    pos = frame.px(_plane(scene.positions))
+    colors = [AGENT_COLORS[i % len(AGENT_COLORS)] for i in range(scene.n_agents)]
+    arr = np.asarray(plot, dtype=np.float64).copy()
+    for i in range(scene.n_agents):
+        _blend_disc(arr, pos[i], scene.r_star * scale, colors[i], _R_STAR_ALPHA)
+    plot = Image.fromarray(np.round(arr).astype(np.uint8), "RGB")
+    draw = ImageDraw.Draw(plot)
+
+    # 2. trails, then the region outlines around each agent
+    if scene.trails.shape[0] > 0:
+        trails = frame.px(_plane(scene.trails))
+        for i in range(scene.n_agents):
+            _polyline(draw, frame, trails[:, i], _lighter(colors[i], 0.35), 2 * lw)
+    for i in range(scene.n_agents):
+        if np.isfinite(scene.R[i]):
+            _dashed_circle(draw, frame, pos[i], scene.R[i] * scale, colors[i], lw)
+        if scene.r_bar is not None:
+            _circle(draw, frame, pos[i], scene.r_bar[i] * scale, colors[i], lw)
+        if scene.r is not None:
+            _circle(draw, frame, pos[i], scene.r * scale, colors[i], 3 * lw)
+
+    # 3. goals (crosses), measurements (hollow markers), agents (filled discs)
+    goals = frame.px(_plane(scene.goals))
+    arm = 6 * lw
+    for i in range(scene.n_agents):
+        gx, gy = goals[i]
+        if _on_image(frame, goals[i], arm + 2 * lw):
+            c = _darker(colors[i], 0.15)
+            draw.line([(gx - arm, gy - arm), (gx + arm, gy + arm)], fill=c, width=2 * lw)
+            draw.line([(gx - arm, gy + arm), (gx + arm, gy - arm)], fill=c, width=2 * lw)
+    if scene.measured is not None:
+        meas = frame.px(_plane(scene.measured))
+        mr = 4 * lw
+        for i in range(scene.n_agents):
+            m = meas[i]
+            if np.all(np.isfinite(m)) and _on_image(frame, m, mr + lw):
+                box = [m[0] - mr, m[1] - mr, m[0] + mr, m[1] + mr]
+                draw.ellipse(box, outline=colors[i], width=2 * lw)
+    ar = 5 * lw
+    for i in range(scene.n_agents):
+        p = pos[i]
+        if _on_image(frame, p, ar + lw):
+            box = [p[0] - ar, p[1] - ar, p[0] + ar, p[1] + ar]
+            draw.ellipse(box, fill=colors[i], outline=_darker(colors[i], 0.45), width=lw)
+
+    # 4. compose onto the letterboxed canvas, label, collision marking
+    canvas = Image.new("RGB", (width, height), _LETTERBOX)
+    ox, oy = (width - pw) // 2, (height - ph) // 2
+    canvas.paste(plot, (ox, oy))
+    if scene.collided:
+        out = np.asarray(canvas, dtype=np.float64)
+        out = out * (1.0 - _COLLISION_TINT) + np.asarray(_RED, dtype=np.float64) * _COLLISION_TINT
+        canvas = Image.fromarray(np.round(out).astype(np.uint8), "RGB")
+    draw = ImageDraw.Draw(canvas)
+    font = _font()
+    draw.text((ox + 6, oy + 4), f"t = {scene.time:.2f} s", fill=_TEXT, font=font)
+    if scene.collided:
+        draw.text((ox + 6, oy + 18), "COLLISION", fill=_RED, font=font)
+        draw.rectangle([0, 0, width - 1, height - 1], outline=_RED, width=4 * lw)
+    return np.array(canvas, dtype=np.uint8)
+
+
+def _check_frame(frame: Any, where: str) -> np.ndarray:
+    arr = np.asarray(frame)
+    if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(
+            f"{where} must be a uint8 array of shape (H, W, 3), got dtype {arr.dtype} "
+            f"and shape {arr.shape}"
+        )
+    return arr
+
+
+def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: float = 20) -> Path:
+    """Write ``frames`` as an animated GIF that loops forever, atomically.
+
+    The GIF is written to a temporary file in the target directory and moved into place
+    with ``os.replace``, so a crash leaves either the old file or the complete new one.
+    Note: GIF delays are whole centiseconds, and Pillow merges identical consecutive frames
+    into one (their durations are added), so ``n_frames`` can be less than ``len(frames)``.
+
+    :param frames: sequence of uint8 (H, W, 3) arrays, all the same shape.
+    :param path: destination file (its directory must exist).
+    :param fps: playback rate [frames/s], > 0.
+    :return: the destination path.
+    """
+    frames = list(frames)
+    if not frames:
+        raise ValueError("save_gif needs at least one frame, got an empty sequence")
+    fps = float(fps)
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ValueError(f"save_gif fps must be finite and > 0, got {fps}")
+    arrays = [_check_frame(f, f"save_gif frames[{k}]") for k, f in enumerate(frames)]
+    for k, a in enumerate(arrays):
+        if a.shape != arrays[0].shape:
+            raise ValueError(
+                f"save_gif frames must share one shape: frames[{k}] has shape {a.shape}, "
+                f"frames[0] has shape {arrays[0].shape}"
+            )
+    images = [Image.fromarray(np.ascontiguousarray(a), "RGB") for a in arrays]
+    dest = Path(path)
+    duration_ms = max(10, round(1000.0 / fps))
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            images[0].save(
+                fh,
+                format="GIF",
+                save_all=True,
+                append_images=images[1:],
+                loop=0,
+                duration=duration_ms,
+            )
+        os.replace(tmp, dest)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return dest
+
+
+class HumanViewer:
+    """A matplotlib window showing frames as they come (``render_mode="human"``).
+
+    :param fps: display rate [frames/s]; each :meth:`show` pauses ``1 / fps`` seconds.
+    :param title: window title.
+    """
+
+    def __init__(self, *, fps: float = 20, title: str = "colav") -> None:
+        fps = float(fps)
+        if not (math.isfinite(fps) and fps > 0.0):
+            raise ValueError(f"HumanViewer fps must be finite and > 0, got {fps}")
+        self.fps = fps
+        self.title = title
+        self._fig: Any = None
+        self._image: Any = None
+
+    @staticmethod
+    def _pyplot():
+        try:
+            import matplotlib.pyplot as plt
+        except ImportError as exc:
+            raise ImportError(
+                "HumanViewer (render_mode='human') needs matplotlib, an optional extra: "
+                "pip install colav[train]  (or use render_mode='rgb_array')"
+            ) from exc
+        return plt
+
+    def show(self, frame: np.ndarray) -> None:
+        """Display a uint8 (H, W, 3) frame, opening the window on first use (or if closed)."""
+        arr = _check_frame(frame, "HumanViewer.show frame")
+        plt = self._pyplot()
+        if self._fig is None or not plt.fignum_exists(self._fig.number):
+            self._fig, ax = plt.subplots(num=self.title)
+            ax.set_axis_off()
+            self._fig.subplots_adjust(left=0, right=1, bottom=0, top=1)
+            self._image = ax.imshow(arr)
+            plt.show(block=False)
+        else:
+            self._image.set_data(arr)
+        plt.pause(1.0 / self.fps)
+
+    def close(self) -> None:
+        """Close the window (no-op if never opened)."""
+        if self._fig is not None:
+            self._pyplot().close(self._fig)
+        self._fig = None
+        self._image = None

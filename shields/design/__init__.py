@@ -1,0 +1,771 @@
+"""Design solver for Theorem 4.1: pick r, θ_i and the conflict radii r̄_i from (9)-(10).
+
+Given the agents' control bounds μ_i [m/s²], velocity bounds η_i [m/s], sensing-error bounds
+Δ_i [m], detection radii R_i [m], the antitarget radius r* [m] and the margin ε [m], Theorem
+4.1 guarantees ``‖q_1 - q_2‖ > r`` for all t if, for both agents i (j the other one),
+
+- ``r >= r*`` and ``r > Δ_i`` (Lemma 4.1),
+- ``θ_i ∈ (0, asin(√(r_ε² - Δ_i²) / r_ε))`` with ``r_ε = r + ε``,
+- (9)  ``r̄_i = (θ_i + 1) r_ε < R_i - Δ_i``,
+- (10) ``(k_i + ω_ij Δ_i/S_i) cos θ_i + (ω_ij - k_i Δ_i/S_i) sin θ_i
+  <= (k_i + ω_ij Δ_i/S_i) e^{k_i δ_i} - r_ε (k_i² + ω_ij²) / (k_i S_i)``,
+
+where ``k_i = μ̄_i / η_i`` [1/s], ``μ̄_i = μ_i / 2``, ``S_i = √(r_ε² - Δ_i²)`` [m],
+``ω_ij = -(η_i + η_j) / r_ε`` [rad/s] and ``δ_i = θ_i r_ε / (η_i + η_j)`` [s].
+
+(10) is "the lower bound (6) on β_ij(t_f) is >= 0" rearranged. Writing
+``A_i = k_i + ω_ij Δ_i/S_i`` and ``B_i = ω_ij - k_i Δ_i/S_i``, the bracket of (6) is::
+
+    -η_i e^{-k_i δ_i} + μ̄_i S_i / (r_ε (k_i² + ω_ij²)) · (A_i - e^{-k_i δ_i}(A_i cos θ_i
+                                                          + B_i sin θ_i))
+      = μ̄_i S_i e^{-k_i δ_i} / (r_ε (k_i² + ω_ij²)) · slack_i,
+
+    slack_i = A_i e^{k_i δ_i} - r_ε (k_i² + ω_ij²)/(k_i S_i) - (A_i cos θ_i + B_i sin θ_i),
+
+using ``η_i / μ̄_i = 1 / k_i``. The prefactor is positive, so (6) >= 0 ⟺ slack_i >= 0 ⟺ (10):
+the printed (10) is exactly (6) >= 0. (The intermediate display (8) has two typos -- ``e^{+kδ}``
+and ``cos φ̄(t_f)`` in its second term -- but the expansion that follows it, and (6), are right.)
+:func:`condition_10_slack` evaluates ``slack_i`` [1/s].
+
+At θ → 0 the slack is ``-r_ε (k² + ω²)/(k S) < 0``, so θ_i = 0 never satisfies (10); the
+smallest admissible θ_i is the first zero crossing of the slack in θ. The slack need not be
+monotone in θ (``A_i`` can be negative), so the solver scans a fine grid in θ and refines the
+first crossing with :func:`scipy.optimize.brentq`. (A random search over 2·10⁵ parameter sets
+found no case where the feasible θ set is not an interval, but the solver does not rely on it.)
+
+**Objective.** With ``r=None`` the solver minimises the largest conflict radius,
+``max(r̄_1, r̄_2)``, over r (θ_i minimal for (10) at each r), by a grid scan over the admissible
+r interval refined with :func:`scipy.optimize.minimize_scalar` (bounded). Why minimax: the paper
+"minimises the conflict radii" without saying how; among the candidates, only this one
+reproduces its reported r = 2.33 m when evaluated the way its numbers are reported (r on a
+0.01 m grid, θ_i rounded *up* to 0.01 rad): ``max r̄`` over that grid is smallest at r = 2.33
+(θ = (0.63, 0.66), r̄ = (3.814, 3.884) m), whereas ``r̄_1 + r̄_2`` is smallest at r = 2.25.
+Without the rounding the objective is very flat: the continuous minimax optimum is
+r ≈ 2.29 m with ``max r̄`` ≈ 3.8813 m, versus 3.8839 m at r = 2.33 m.
+
+**The paper's numbers at r = 2.33 m, ε = 0.01 m** (μ = (50, 60), η = (4, 5), Δ = (1.5, 1.5)):
+the minimal θ are (0.62493, 0.65980) rad and r̄ = (3.8023, 3.8839) m. The paper reports
+θ = (0.63, 0.66), i.e. θ rounded *up* (θ_1 = 0.6249 rounds to nearest as 0.62), and
+r̄ = (3.81, 3.88) = ((0.63 + 1), (0.66 + 1)) · 2.34 computed from the rounded θ.
+``design(..., theta_step=0.01)`` reproduces that reporting convention exactly.
+
+Run ``python -m shields.design --help`` for the command-line front end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq, minimize_scalar
+
+__all__ = [
+    "Design",
+    "InfeasibleDesignError",
+    "design",
+    "condition_10_slack",
+    "theta_upper_bound",
+    "OBJECTIVE_MINIMAX",
+    "main",
+]
+
+Array = NDArray[np.floating]
+Pair = tuple[float, float]
+
+#: The ``objective`` string of designs whose r was chosen by :func:`design` (``r=None``).
+OBJECTIVE_MINIMAX = (
+    "minimise max(r_bar_1, r_bar_2) over r >= max(r_star, Delta_i) with r + eps < "
+    "R_i - Delta_i, theta_i = the smallest theta satisfying (10) at that r"
+)
+
+# Grid sizes: theta grid per r for locating the first crossing of (10); r grid for the
+# global scan before the bounded refinement. Both are only brackets for exact root-finding
+# / minimisation, so modest sizes suffice.
+_N_THETA = 2048
+_N_R = 400
+_XTOL = 1e-13
+
+
+class InfeasibleDesignError(ValueError):
+    """No design satisfies Theorem 4.1 / (9)-(10), or a design fails :meth:`Design.verify`.
+
+    The message names the violated condition and the numbers involved.
+    """
+
+
+# --------------------------------------------------------------------------------------------
+# Pure math
+# --------------------------------------------------------------------------------------------
+
+
+def theta_upper_bound(r_eps: ArrayLike, delta: ArrayLike) -> Array:
+    """Upper end of θ_i's interval in Lemma 4.1 / Theorem 4.1: ``asin(√(r_ε² - Δ_i²) / r_ε)``.
+
+    :param r_eps: r_ε = r + ε [m], any shape; must exceed ``delta``.
+    :param delta: sensing-error bound Δ_i [m], broadcastable against ``r_eps``.
+    :return: the (open) upper bound on θ_i [rad], broadcast shape.
+    """
+    r_eps = np.asarray(r_eps, dtype=float)
+    delta = np.asarray(delta, dtype=float)
+    return np.arcsin(np.sqrt(r_eps**2 - delta**2) / r_eps)
+
+
+def condition_10_slack(
+    theta: ArrayLike,
+    *,
+    r_eps: ArrayLike,
+    k: ArrayLike,
+    eta_sum: ArrayLike,
+    delta: ArrayLike,
+) -> Array:
+    """Slack of inequality (10): right-hand side minus left-hand side [1/s].
+
+    ``slack >= 0`` ⟺ (10) holds ⟺ the lower bound (6) on β_ij(t_f) is non-negative (see the
+    module docstring for the derivation). All arguments broadcast together.
+
+    :param theta: θ_i [rad].
+    :param r_eps: r_ε = r + ε [m]; must exceed ``delta``.
+    :param k: k_i = μ̄_i / η_i [1/s].
+    :param eta_sum: η_i + η_j [m/s], so ω_ij = -eta_sum / r_ε and δ_i = θ_i r_ε / eta_sum.
+    :param delta: Δ_i [m].
+    :return: ``A e^{k δ_i} - r_ε (k² + ω²)/(k S) - (A cos θ + B sin θ)`` with
+        ``S = √(r_ε² - Δ²)``, ``A = k + ω Δ/S``, ``B = ω - k Δ/S``; broadcast shape.
+    """
+    theta = np.asarray(theta, dtype=float)
+    r_eps = np.asarray(r_eps, dtype=float)
+    k = np.asarray(k, dtype=float)
+    eta_sum = np.asarray(eta_sum, dtype=float)
+    delta = np.asarray(delta, dtype=float)
+    s = np.sqrt(r_eps**2 - delta**2)
+    omega = -eta_sum / r_eps
+    delta_t = theta * r_eps / eta_sum
+    a = k + omega * delta / s
+    b = omega - k * delta / s
+    with np.errstate(over="ignore"):  # e^{k δ} -> inf gives slack -> ±inf: the right sign
+        rhs = a * np.exp(k * delta_t) - r_eps * (k**2 + omega**2) / (k * s)
+    lhs = a * np.cos(theta) + b * np.sin(theta)
+    return rhs - lhs
+
+
+def _first_crossing_grid(
+    r_eps: Array, *, k: float, eta_sum: float, delta: float
+) -> tuple[Array, Array, Array]:
+    """Bracket the smallest θ satisfying (10) for each r_ε on a θ grid (vectorized).
+
+    :param r_eps: r_ε values [m], shape ``(M,)``, each > ``delta``.
+    :return: ``(lo, hi, ub)``, each shape ``(M,)``: the slack is < 0 at ``lo`` and >= 0 at
+        ``hi`` (NaN where no grid point in (0, ub) satisfies (10)); ``ub`` is the θ bound.
+    """
+    ub = theta_upper_bound(r_eps, delta)  # (M,)
+    frac = np.arange(1, _N_THETA) / _N_THETA  # (T,) strictly inside (0, 1)
+    theta = ub[:, None] * frac[None, :]  # (M, T)
+    ok = condition_10_slack(theta, r_eps=r_eps[:, None], k=k, eta_sum=eta_sum, delta=delta) >= 0
+    found = ok.any(axis=1)
+    j = np.argmax(ok, axis=1)  # first True (0 if none)
+    rows = np.arange(r_eps.size)
+    hi = np.where(found, theta[rows, j], np.nan)
+    # The slack at θ = 0 is -r_ε (k² + ω²)/(k S) < 0, so θ = 0 brackets from below.
+    lo = np.where(found, np.where(j > 0, theta[rows, j - 1], 0.0), np.nan)
+    return lo, hi, ub
+
+
+def _refine_crossing(
+    lo: float, hi: float, *, r_eps: float, k: float, eta_sum: float, delta: float
+) -> float:
+    """Smallest θ in ``[lo, hi]`` with slack >= 0, to ~1e-13 rad, on the feasible side."""
+
+    def f(t: float) -> float:
+        return float(condition_10_slack(t, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta))
+
+    if f(hi) == 0.0 or lo == hi:
+        return hi
+    root = brentq(f, lo, hi, xtol=_XTOL, rtol=4 * np.finfo(float).eps)
+    # brentq may stop a hair on the infeasible side; step right until (10) holds.
+    step = max(_XTOL, abs(root) * 4 * np.finfo(float).eps)
+    for _ in range(60):
+        if f(root) >= 0.0:
+            return min(root, hi)
+        root += step
+        step *= 2.0
+    return hi  # hi satisfies (10) by construction
+
+
+def _ceil_to_step(x: float, step: float) -> float:
+    """Round ``x`` up to a multiple of ``step`` (robust to ``x`` already on the grid)."""
+    n = math.ceil(x / step - 1e-9)
+    return round(n * step, 12)
+
+
+# --------------------------------------------------------------------------------------------
+# Design record
+# --------------------------------------------------------------------------------------------
+
+
+def _as_pair(name: str, value: Any) -> Pair:
+    """``value`` as a pair of finite floats, or ValueError naming ``name`` and the value."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a pair of numbers, got {value!r}") from exc
+    if arr.shape != (2,):
+        raise ValueError(f"{name} must be a pair (one value per agent, length 2), got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return (float(arr[0]), float(arr[1]))
+
+
+def _as_scalar(name: str, value: Any) -> float:
+    """``value`` as a finite float, or ValueError naming ``name`` and the value."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a number, got {value!r}") from exc
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    return x
+
+
+def _check_inputs(*, mu: Pair, eta: Pair, delta: Pair, R: Pair, r_star: float, eps: float) -> None:
+    """Sign checks shared by :func:`design` and :class:`Design` (ValueError with the values)."""
+    for name, pair in (("mu", mu), ("eta", eta), ("R", R)):
+        if min(pair) <= 0:
+            raise ValueError(f"{name} must be positive for both agents, got {list(pair)}")
+    if min(delta) < 0:
+        raise ValueError(f"delta (sensing-error bounds Delta_i) must be >= 0, got {list(delta)}")
+    if r_star <= 0:
+        raise ValueError(f"r_star must be positive, got {r_star}")
+    if eps <= 0:
+        raise ValueError(f"eps must be positive, got {eps}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Design:
+    """A design (r, θ_i, r̄_i) for Theorem 4.1 and the specification it was solved for.
+
+    Pairs are ``(agent 1, agent 2)``. Construct with :func:`design`; check with :meth:`verify`.
+    ``__post_init__`` only normalises and sign-checks the numbers; the theorem's conditions are
+    checked by :meth:`verify` (which :func:`design` calls before returning).
+
+    :param r: radius of the avoidance region Ω [m]; the guarantee is ``‖q_1 - q_2‖ > r``.
+    :param theta: θ_i [rad] (Lemma 4.1).
+    :param r_bar: conflict radii r̄_i = (θ_i + 1)(r + ε) [m] (9).
+    :param h: h_i = r̄_i + Δ_i [m], where the avoidance law (4)-(5) saturates.
+    :param k: damping gains k_i = μ̄_i / η_i [1/s] (Lemma 3.1).
+    :param eta: velocity bounds η_i [m/s].
+    :param mu: control bounds μ_i [m/s²].
+    :param delta: sensing-error bounds Δ_i [m] (``‖d_i‖ <= Δ_i``).
+    :param R: detection radii R_i [m].
+    :param eps: ε > 0 [m], r_ε = r + ε.
+    :param r_star: antitarget radius r* [m] (collision at distance <= r*).
+    :param objective: how r was chosen (:data:`OBJECTIVE_MINIMAX` or a fixed-r note).
+    """
+
+    r: float
+    theta: Pair
+    r_bar: Pair
+    h: Pair
+    k: Pair
+    eta: Pair
+    mu: Pair
+    delta: Pair
+    R: Pair
+    eps: float
+    r_star: float
+    objective: str
+
+    def __post_init__(self) -> None:
+        for name in ("theta", "r_bar", "h", "k", "eta", "mu", "delta", "R"):
+            object.__setattr__(self, name, _as_pair(name, getattr(self, name)))
+        for name in ("r", "eps", "r_star"):
+            object.__setattr__(self, name, _as_scalar(name, getattr(self, name)))
+        if not isinstance(self.objective, str):
+            raise ValueError(f"objective must be a str, got {self.objective!r}")
+        _check_inputs(
+            mu=self.mu, eta=self.eta, delta=self.delta, R=self.R, r_star=self.r_star, eps=self.eps
+        )
+
+    # ---- derived quantities ---------------------------------------------------------------
+
+    @property
+    def mu_bar(self) -> Pair:
+        """μ̄_i = μ_i / 2 [m/s²], the bound on the objective and avoidance inputs (eq. 2)."""
+        return (self.mu[0] / 2.0, self.mu[1] / 2.0)
+
+    @property
+    def r_eps(self) -> float:
+        """r_ε = r + ε [m]."""
+        return self.r + self.eps
+
+    @property
+    def omega(self) -> float:
+        """ω_ij = -(η_i + η_j) / r_ε [rad/s] (same for both agents)."""
+        return -(self.eta[0] + self.eta[1]) / self.r_eps
+
+    @property
+    def delta_time(self) -> Pair:
+        """δ_i = θ_i r_ε / (η_i + η_j) [s], Lemma 4.1's look-back time (not Δ_i)."""
+        s = self.eta[0] + self.eta[1]
+        return (self.theta[0] * self.r_eps / s, self.theta[1] * self.r_eps / s)
+
+    @property
+    def theta_max(self) -> Pair:
+        """Open upper bounds asin(√(r_ε² - Δ_i²)/r_ε) on θ_i [rad] (requires r_ε > Δ_i)."""
+        ub = theta_upper_bound(self.r_eps, np.asarray(self.delta))
+        return (float(ub[0]), float(ub[1]))
+
+    @property
+    def slack_10(self) -> Pair:
+        """Slack of (10) per agent [1/s] (>= 0 iff (10) holds); see :func:`condition_10_slack`."""
+        s = condition_10_slack(
+            np.asarray(self.theta),
+            r_eps=self.r_eps,
+            k=np.asarray(self.k),
+            eta_sum=self.eta[0] + self.eta[1],
+            delta=np.asarray(self.delta),
+        )
+        return (float(s[0]), float(s[1]))
+
+    # ---- checks ----------------------------------------------------------------------------
+
+    def verify(self, margin: float = 0.0) -> None:
+        """Re-check every hypothesis of Theorem 4.1 and (9)-(10) on the stored numbers.
+
+        Checked, for both agents i: k_i = μ̄_i/η_i (which (10)'s derivation from (6) uses);
+        r >= r*; r > Δ_i; 0 < θ_i < asin(√(r_ε² - Δ_i²)/r_ε); the stored r̄_i and h_i equal
+        (θ_i + 1) r_ε and r̄_i + Δ_i; (10); (9) r̄_i < R_i - Δ_i. The strict inequalities
+        must hold with room ``margin`` (in each condition's own units: m, rad, or 1/s for the
+        slack of (10)); r >= r* and (10) must hold with at least ``margin`` to spare.
+
+        :param margin: required slack, >= 0.
+        :raises InfeasibleDesignError: naming the first failed condition and its numbers.
+        """
+        margin = _as_scalar("margin", margin)
+        if margin < 0:
+            raise ValueError(f"margin must be >= 0, got {margin}")
+        mu_bar = self.mu_bar
+        for i in range(2):
+            n = i + 1
+            k_expected = mu_bar[i] / self.eta[i]
+            if not math.isclose(self.k[i], k_expected, rel_tol=1e-9, abs_tol=0.0):
+                raise InfeasibleDesignError(
+                    f"k_{n} = {self.k[i]:.6g} 1/s must equal mu_bar_{n}/eta_{n} = "
+                    f"{mu_bar[i]:.6g}/{self.eta[i]:.6g} = {k_expected:.6g} 1/s (Lemma 3.1)"
+                )
+        if self.r < self.r_star + margin:
+            raise InfeasibleDesignError(
+                f"r = {self.r:.6g} m must be >= r_star = {self.r_star:.6g} m"
+                + (f" + margin {margin:.3g}" if margin else "")
+            )
+        for i in range(2):
+            n = i + 1
+            if not self.r > self.delta[i] + margin:
+                raise InfeasibleDesignError(
+                    f"r = {self.r:.6g} m must exceed Delta_{n} = {self.delta[i]:.6g} m"
+                    + (f" + margin {margin:.3g}" if margin else "")
+                )
+        ub = self.theta_max
+        for i in range(2):
+            n = i + 1
+            if not (self.theta[i] > margin and self.theta[i] < ub[i] - margin):
+                raise InfeasibleDesignError(
+                    f"theta_{n} = {self.theta[i]:.6g} rad must lie in (0, {ub[i]:.6g}) rad, "
+                    f"the interval asin(sqrt(r_eps^2 - Delta_{n}^2)/r_eps) of Theorem 4.1"
+                    + (f" with margin {margin:.3g}" if margin else "")
+                )
+        r_eps = self.r_eps
+        for i in range(2):
+            n = i + 1
+            r_bar = (self.theta[i] + 1.0) * r_eps
+            if not math.isclose(self.r_bar[i], r_bar, rel_tol=1e-12, abs_tol=1e-12):
+                raise InfeasibleDesignError(
+                    f"stored r_bar_{n} = {self.r_bar[i]:.12g} m != (theta_{n} + 1)(r + eps) = "
+                    f"{r_bar:.12g} m (9)"
+                )
+            h = self.r_bar[i] + self.delta[i]
+            if not math.isclose(self.h[i], h, rel_tol=1e-12, abs_tol=1e-12):
+                raise InfeasibleDesignError(
+                    f"stored h_{n} = {self.h[i]:.12g} m != r_bar_{n} + Delta_{n} = {h:.12g} m"
+                )
+        slack = self.slack_10
+        for i in range(2):
+            n = i + 1
+            if not slack[i] >= margin:
+                raise InfeasibleDesignError(
+                    f"(10) fails for agent {n}: theta_{n} = {self.theta[i]:.6g} rad at "
+                    f"r = {self.r:.6g} m leaves slack {slack[i]:.6g} 1/s < {margin:.3g} "
+                    f"(the lower bound (6) on beta_{n}{3 - n} is negative)"
+                )
+        for i in range(2):
+            n = i + 1
+            limit = self.R[i] - self.delta[i]
+            if not self.r_bar[i] < limit - margin:
+                raise InfeasibleDesignError(
+                    f"(9) fails for agent {n}: r_bar_{n} = {self.r_bar[i]:.6g} m >= "
+                    f"R_{n} - Delta_{n} = {limit:.6g} m"
+                    + (f" - margin {margin:.3g}" if margin else "")
+                )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a JSON-ready dict (pairs as lists); ``Design(**d)`` rebuilds it."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# Solver
+# --------------------------------------------------------------------------------------------
+
+
+def design(
+    *,
+    mu: Sequence[float] | NDArray,
+    eta: Sequence[float] | NDArray,
+    delta: Sequence[float] | NDArray,
+    R: Sequence[float] | NDArray,
+    r_star: float,
+    eps: float = 0.01,
+    r: float | None = None,
+    theta_step: float | None = None,
+) -> Design:
+    """Solve Theorem 4.1's conditions (9)-(10) for r, θ_i and the conflict radii r̄_i.
+
+    With ``r`` given, each θ_i is the smallest θ in (0, asin(√(r_ε² - Δ_i²)/r_ε)) satisfying
+    (10) at that r. With ``r=None``, r is chosen to minimise ``max(r̄_1, r̄_2)``
+    (:data:`OBJECTIVE_MINIMAX`; see the module docstring for why this objective) over
+    ``r >= max(r*, Δ_i)``, ``r > Δ_i``, ``r + ε < R_i - Δ_i``. The result is re-checked with
+    :meth:`Design.verify` before it is returned.
+
+    >>> d = design(mu=(50, 60), eta=(4, 5), delta=(1.5, 1.5), R=(5.5, 5.5), r_star=1.0, r=2.33)
+    >>> [round(t, 4) for t in d.theta], [round(x, 4) for x in d.r_bar]
+    ([0.6249, 0.6598], [3.8023, 3.8839])
+
+    :param mu: control bounds μ_i > 0 [m/s²], length 2 (μ̄_i = μ_i / 2).
+    :param eta: velocity bounds η_i > 0 [m/s], length 2 (k_i = μ̄_i / η_i).
+    :param delta: sensing-error bounds Δ_i >= 0 [m], length 2.
+    :param R: detection radii R_i > 0 [m], length 2.
+    :param r_star: antitarget radius r* > 0 [m]; the design keeps r >= r*.
+    :param eps: ε > 0 [m], r_ε = r + ε (the paper's "arbitrarily small" constant; 0.01 in V).
+    :param r: avoidance radius [m] to design for, or ``None`` to optimise it.
+    :param theta_step: if given (> 0, rad), round each θ_i *up* to the next multiple of
+        ``theta_step`` that still satisfies (10) -- the paper reports θ this way with 0.01.
+        Applied after r is chosen; the objective is not re-optimised for the rounding.
+    :return: the verified :class:`Design`.
+    :raises ValueError: malformed inputs (wrong length, non-finite, wrong sign).
+    :raises InfeasibleDesignError: no θ_i / r satisfies the conditions (names which, with the
+        numbers).
+    """
+    mu_p, eta_p = _as_pair("mu", mu), _as_pair("eta", eta)
+    delta_p, R_p = _as_pair("delta", delta), _as_pair("R", R)
+    r_star, eps = _as_scalar("r_star", r_star), _as_scalar("eps", eps)
+    _check_inputs(mu=mu_p, eta=eta_p, delta=delta_p, R=R_p, r_star=r_star, eps=eps)
+    if theta_step is not None:
+        theta_step = _as_scalar("theta_step", theta_step)
+        if theta_step <= 0:
+            raise ValueError(f"theta_step must be positive, got {theta_step}")
+    k = (mu_p[0] / 2.0 / eta_p[0], mu_p[1] / 2.0 / eta_p[1])
+    eta_sum = eta_p[0] + eta_p[1]
+    limit = (R_p[0] - delta_p[0], R_p[1] - delta_p[1])
+
+    if r is not None:
+        r = _as_scalar("r", r)
+        if r < r_star:
+            raise InfeasibleDesignError(f"r = {r:.6g} m must be >= r_star = {r_star:.6g} m")
+        for i in range(2):
+            if not r > delta_p[i]:
+                raise InfeasibleDesignError(
+                    f"r = {r:.6g} m must exceed Delta_{i + 1} = {delta_p[i]:.6g} m"
+                )
+        objective = f"none: r = {r:.6g} m fixed by the caller; theta_i = smallest satisfying (10)"
+    else:
+        r = _optimise_r(k=k, eta_sum=eta_sum, delta=delta_p, limit=limit, r_star=r_star, eps=eps)
+        objective = OBJECTIVE_MINIMAX
+
+    r_eps = r + eps
+    theta = []
+    for i in range(2):
+        t = _minimal_theta(r_eps, k=k[i], eta_sum=eta_sum, delta=delta_p[i])
+        if t is None:
+            ub = float(theta_upper_bound(r_eps, delta_p[i]))
+            raise InfeasibleDesignError(
+                f"no theta_{i + 1} in (0, {ub:.6g}) rad satisfies (10) at r = {r:.6g} m "
+                f"(eps = {eps:.6g} m, k_{i + 1} = {k[i]:.6g} 1/s, Delta_{i + 1} = "
+                f"{delta_p[i]:.6g} m)"
+            )
+        if theta_step is not None:
+            t = _round_theta_up(
+                t,
+                theta_step,
+                r_eps=r_eps,
+                k=k[i],
+                eta_sum=eta_sum,
+                delta=delta_p[i],
+                agent=i + 1,
+                r=r,
+            )
+        theta.append(t)
+    r_bar = tuple((t + 1.0) * r_eps for t in theta)
+    for i in range(2):
+        if not r_bar[i] < limit[i]:
+            raise InfeasibleDesignError(
+                f"(9) fails for agent {i + 1}: r_bar_{i + 1} = {r_bar[i]:.6g} m >= "
+                f"R_{i + 1} - Delta_{i + 1} = {limit[i]:.6g} m at r = {r:.6g} m"
+            )
+    if theta_step is not None:
+        objective += f"; theta_i rounded up to a multiple of {theta_step:.6g} rad"
+    d = Design(
+        r=r,
+        theta=(theta[0], theta[1]),
+        r_bar=(r_bar[0], r_bar[1]),
+        h=(r_bar[0] + delta_p[0], r_bar[1] + delta_p[1]),
+        k=k,
+        eta=eta_p,
+        mu=mu_p,
+        delta=delta_p,
+        R=R_p,
+        eps=eps,
+        r_star=r_star,
+        objective=objective,
+    )
+    d.verify()
+    return d
+
+
+def _minimal_theta(r_eps: float, *, k: float, eta_sum: float, delta: float) -> float | None:
+    """Smallest θ in (0, asin(√(r_ε² - Δ²)/r_ε)) satisfying (10), or None if none on the grid."""
+    lo, hi, _ = _first_crossing_grid(np.array([r_eps]), k=k, eta_sum=eta_sum, delta=delta)
+    if np.isnan(hi[0]):
+        return None
+    return _refine_crossing(
+        float(lo[0]), float(hi[0]), r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta
+    )
+
+
+def _round_theta_up(
+    t: float,
+    step: float,
+    *,
+    r_eps: float,
+    k: float,
+    eta_sum: float,
+    delta: float,
+    agent: int,
+    r: float,
+) -> float:
+    """θ rounded up to a multiple of ``step`` that satisfies (10) inside the θ interval."""
+    ub = float(theta_upper_bound(r_eps, delta))
+    cand = _ceil_to_step(t, step)
+    while cand < ub:
+        if condition_10_slack(cand, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta) >= 0:
+            return cand
+        cand = round(cand + step, 12)
+    raise InfeasibleDesignError(
+        f"no multiple of theta_step = {step:.6g} rad in [{t:.6g}, {ub:.6g}) rad satisfies (10) "
+        f"for agent {agent} at r = {r:.6g} m"
+    )
+
+
+def _optimise_r(
+    *, k: Pair, eta_sum: float, delta: Pair, limit: Pair, r_star: float, eps: float
+) -> float:
+    """r minimising max_i r̄_i subject to Theorem 4.1 (grid scan + bounded Brent refinement)."""
+    d_max = max(delta)
+    lo = max(r_star, d_max)
+    hi = min(limit) - eps  # (9) needs r_ε < r̄_i < R_i - Δ_i
+    if not hi > lo:
+        i = int(np.argmin(limit))
+        raise InfeasibleDesignError(
+            f"(9) fails for agent {i + 1} for every admissible r: needs r + eps < "
+            f"R_{i + 1} - Delta_{i + 1} = {limit[i]:.6g} m, but r >= max(r_star, Delta) = "
+            f"{lo:.6g} m and eps = {eps:.6g} m"
+        )
+    rs = np.linspace(lo, hi, _N_R)
+    if lo <= d_max:  # r > Δ_i is strict; r >= r* is not
+        rs[0] = np.nextafter(lo, np.inf)
+    r_eps = rs + eps
+
+    # Vectorized scan: θ_i(r) to grid precision (linear interpolation across the crossing).
+    rbar = np.empty((2, rs.size))
+    for i in range(2):
+        tlo, thi, _ = _first_crossing_grid(r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
+        slo = condition_10_slack(tlo, r_eps=r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
+        shi = condition_10_slack(thi, r_eps=r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(shi > slo, tlo + (thi - tlo) * (-slo) / (shi - slo), thi)
+        rbar[i] = np.where(np.isnan(thi), np.inf, (t + 1.0) * r_eps)
+    feasible10 = np.isfinite(rbar).all(axis=0)
+    feasible = feasible10 & (rbar[0] < limit[0]) & (rbar[1] < limit[1])
+    if not feasible.any():
+        if not feasible10.any():
+            bad = [i + 1 for i in range(2) if not np.isfinite(rbar[i]).any()] or [1, 2]
+            raise InfeasibleDesignError(
+                f"no theta in (0, asin(sqrt(r_eps^2 - Delta^2)/r_eps)) satisfies (10) for "
+                f"agent(s) {bad} at any r in [{lo:.6g}, {hi:.6g}) m (the range allowed by "
+                f"r_star, Delta and (9)); (10) needs both agents solvable at the same r"
+            )
+        viol = np.where(feasible10, np.max(rbar - np.array(limit)[:, None], axis=0), np.inf)
+        j = int(np.argmin(viol))
+        i = int(np.argmax(rbar[:, j] - np.array(limit)))
+        raise InfeasibleDesignError(
+            f"(9) fails for agent {i + 1} at every r where (10) is solvable: best is "
+            f"r_bar_{i + 1} = {rbar[i, j]:.6g} m at r = {rs[j]:.6g} m, needs < "
+            f"R_{i + 1} - Delta_{i + 1} = {limit[i]:.6g} m"
+        )
+    obj = np.where(feasible, rbar.max(axis=0), np.inf)
+    j = int(np.argmin(obj))
+
+    def exact(r_: float) -> float:
+        """max_i r̄_i at r_ (exact θ), or a large penalty where infeasible."""
+        out = 0.0
+        for i in range(2):
+            t = _minimal_theta(r_ + eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
+            if t is None:
+                return 1e6
+            rb = (t + 1.0) * (r_ + eps)
+            if not rb < limit[i]:
+                return 1e6 + rb
+            out = max(out, rb)
+        return out
+
+    a, b = rs[max(j - 1, 0)], rs[min(j + 1, rs.size - 1)]
+    best_r, best = float(rs[j]), exact(float(rs[j]))
+    if b > a:
+        res = minimize_scalar(exact, bounds=(a, b), method="bounded", options={"xatol": 1e-10})
+        if res.fun < best:
+            best_r, best = float(res.x), float(res.fun)
+    return best_r
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+def _format_table(d: Design) -> str:
+    """A readable per-agent table of ``d``."""
+    tmax, dt, slack = d.theta_max, d.delta_time, d.slack_10
+    cols: list[tuple[str, str, tuple[float, float]]] = [
+        ("mu[m/s^2]", "{:.4g}", d.mu),
+        ("mu_bar", "{:.4g}", d.mu_bar),
+        ("eta[m/s]", "{:.4g}", d.eta),
+        ("k[1/s]", "{:.4g}", d.k),
+        ("Delta[m]", "{:.4g}", d.delta),
+        ("R[m]", "{:.4g}", d.R),
+        ("theta[rad]", "{:.6f}", d.theta),
+        ("theta_max[rad]", "{:.6f}", tmax),
+        ("delta_i[s]", "{:.6f}", dt),
+        ("r_bar[m]", "{:.6f}", d.r_bar),
+        ("h[m]", "{:.6f}", d.h),
+        ("R-Delta[m]", "{:.4f}", (d.R[0] - d.delta[0], d.R[1] - d.delta[1])),
+        ("slack(10)[1/s]", "{:.3e}", slack),
+    ]
+    table = [["agent", "1", "2"]]
+    table += [[name, fmt.format(v[0]), fmt.format(v[1])] for name, fmt, v in cols]
+    widths = [max(len(c[row]) for row in range(3)) for c in table]
+    rows = [
+        "  ".join(f"{c[row]:>{w}}" for c, w in zip(table, widths, strict=True)) for row in range(3)
+    ]
+    head = [
+        "Collision-avoidance design, Theorem 4.1 (conditions (9)-(10))",
+        f"  r = {d.r:.6f} m   r_eps = r + eps = {d.r_eps:.6f} m   r_star = {d.r_star:g} m   "
+        f"eps = {d.eps:g} m   omega_12 = {d.omega:.6f} rad/s",
+        f"  objective: {d.objective}",
+        "",
+    ]
+    return "\n".join(head + rows)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m shields.design",
+        description="Solve Theorem 4.1's conditions (9)-(10) for the avoidance radius r, theta_i "
+        "and the conflict radii r_bar_i. Defaults are the paper's Sec. V example.",
+    )
+    p.add_argument(
+        "--mu",
+        type=float,
+        nargs=2,
+        default=[50.0, 60.0],
+        metavar=("MU1", "MU2"),
+        help="control bounds mu_i [m/s^2] (default: 50 60)",
+    )
+    p.add_argument(
+        "--eta",
+        type=float,
+        nargs=2,
+        default=[4.0, 5.0],
+        metavar=("ETA1", "ETA2"),
+        help="velocity bounds eta_i [m/s] (default: 4 5)",
+    )
+    p.add_argument(
+        "--delta",
+        type=float,
+        nargs=2,
+        default=[1.5, 1.5],
+        metavar=("D1", "D2"),
+        help="sensing-error bounds Delta_i [m] (default: 1.5 1.5)",
+    )
+    p.add_argument(
+        "--R",
+        type=float,
+        nargs=2,
+        default=[5.5, 5.5],
+        metavar=("R1", "R2"),
+        help="detection radii R_i [m] (default: 5.5 5.5)",
+    )
+    p.add_argument(
+        "--r-star", type=float, default=1.0, help="antitarget radius r* [m] (default: 1)"
+    )
+    p.add_argument("--eps", type=float, default=0.01, help="epsilon [m] (default: 0.01)")
+    p.add_argument(
+        "--r",
+        type=float,
+        default=None,
+        help="fix the avoidance radius r [m] instead of optimising it",
+    )
+    p.add_argument(
+        "--theta-step",
+        type=float,
+        default=None,
+        help="round theta_i up to a multiple of this [rad] (the paper uses 0.01)",
+    )
+    p.add_argument("--json", action="store_true", help="print Design.to_dict() as one JSON object")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point: print the design, or one error line on stderr and return 2.
+
+    :param argv: arguments (default ``sys.argv[1:]``).
+    :return: process exit status (0 success, 2 infeasible or invalid specification).
+    """
+    args = _parser().parse_args(argv)
+    try:
+        d = design(
+            mu=args.mu,
+            eta=args.eta,
+            delta=args.delta,
+            R=args.R,
+            r_star=args.r_star,
+            eps=args.eps,
+            r=args.r,
+            theta_step=args.theta_step,
+        )
+    except InfeasibleDesignError as exc:
+        print(f"infeasible design: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"invalid specification: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(d.to_dict()) if args.json else _format_table(d))
+    return 0

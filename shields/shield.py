@@ -1,0 +1,157 @@
+"""The paper's avoidance law (eqs. 2–5) as a PettingZoo wrapper around colav_env."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
+from shields.design import Design, InfeasibleDesignError, design
+from shields.law import avoidance_control, check_law_parameters, combined_control
+
+__all__ = ["AvoidanceShield", "ShieldController", "design_for"]
+
+
+class ShieldController:
+    """Eq. (2) with the avoidance of eq. (5), for the core's per-substep controller hook.
+
+    All per-agent parameters have shape (N,); arrays passed at call time are (B, N, n) and
+    ``detected`` (B, N). An agent not in ``shielded`` gets u^a ≡ 0 (the plain damped
+    objective), for evaluating a non-cooperative partner (Remark 4.2).
+
+    :param mu_bar: μ̄_i [m/s²]
+    :param k: k_i [1/s]
+    :param r: avoidance radius r [m]
+    :param h: full-avoidance radii h_i = r̄_i + Δ_i [m]
+    :param R: detection radii R_i [m]
+    :param shielded: (N,) bool, which agents apply the avoidance
+    """
+
+    def __init__(self, *, mu_bar, k, r, h, R, shielded=(True, True)) -> None:
+        self.mu_bar = np.asarray(mu_bar, dtype=float)
+        self.k = np.asarray(k, dtype=float)
+        self.r = float(r)
+        self.h = np.asarray(h, dtype=float)
+        self.R = np.asarray(R, dtype=float)
+        self.shielded = np.asarray(shielded, dtype=bool)
+        check_law_parameters(mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
+
+    def __call__(self, u_o, q, v, q_hat_rel, detected):
+        u_a = avoidance_control(q_hat_rel, mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
+        on = detected & self.shielded
+        u_a = np.where(on[..., None], u_a, 0.0)
+        u = combined_control(u_o, u_a, v, mu_bar=self.mu_bar, k=self.k)
+        frac = np.linalg.norm(u_a, axis=-1) / self.mu_bar
+        conflict = on & (np.linalg.norm(q_hat_rel, axis=-1) < self.h)
+        return u, frac, conflict
+
+
+def design_for(env: ColavParallelEnv, **kwargs) -> Design:
+    """Solve (9)–(10) for an env's own μ_i, η_i, R_i, r* and the Δ_i of its sensing models.
+
+    Keyword arguments go to :func:`shields.design` (``eps``, ``r``).
+    """
+    cfg = env.unwrapped.config
+    return design(
+        mu=tuple(a.mu for a in cfg.agents),
+        eta=tuple(a.eta for a in cfg.agents),
+        delta=cfg.delta,
+        R=tuple(a.R for a in cfg.agents),
+        r_star=cfg.r_star,
+        **kwargs,
+    )
+
+
+class AvoidanceShield(BaseParallelWrapper):
+    """Shield a colav env with the avoidance law of eqs. (2)–(5).
+
+    The policy's action keeps its meaning — it is mapped to the objective control u_i^o
+    exactly as in the unshielded env — and the law, installed as the core's per-substep
+    controller, adds u_i^a and attenuates u_i^o by (1 − ‖u_i^a‖/μ̄_i) on every fresh
+    measurement. Under the hypotheses of Theorem 4.1 the true distance stays > r.
+
+    Checked at construction (``ValueError`` if ``strict``, else a warning):
+    the env's Δ_i do not exceed the design's; R_i > r̄_i + Δ_i; the design's μ_i and η_i are
+    the env's; both agents shielded. At reset, random starts are redrawn until they lie
+    outside W_i ∪ Ω; fixed starts (the paper scenario, ``options``) inside raise.
+
+    Infos gain ``shield_active`` (fraction of the step's substeps with u^a ≠ 0),
+    ``avoidance`` (max ‖u^a‖/μ̄_i over the step) and ``in_conflict`` (1 if the perceived
+    distance was < h_i at any substep). Rendering draws Ω and W_i.
+
+    :param env: a colav parallel env (possibly wrapped)
+    :param design: the :class:`shields.Design`; ``None`` solves it with :func:`design_for`
+    :param strict: raise (True) or warn (False) when a hypothesis fails
+    :param agents: the agents that apply the law (default: both)
+    """
+
+    def __init__(
+        self,
+        env,
+        design: Design | None = None,
+        *,
+        strict: bool = True,
+        agents: Sequence[str] | None = None,
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, ColavParallelEnv):
+            raise TypeError(f"AvoidanceShield wraps a colav env, got {type(base).__name__}")
+        if getattr(base, "shield", None) is not None:
+            raise ValueError("this env already has an AvoidanceShield installed")
+        self.design = design_for(base) if design is None else design
+        self.strict = strict
+        agents = list(base.possible_agents if agents is None else agents)
+        unknown = set(agents) - set(base.possible_agents)
+        if unknown:
+            raise ValueError(f"unknown agents {sorted(unknown)}; have {base.possible_agents}")
+        shielded = np.array([a in agents for a in base.possible_agents])
+        self.shielded_agents = tuple(agents)
+        for problem in self.hypothesis_problems(base, self.design, shielded):
+            if strict:
+                raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
+            warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=2)
+        d = self.design
+        core = base.core
+        self.controller = ShieldController(
+            mu_bar=core.mu_bar, k=core.k, r=d.r, h=np.array(d.h), R=core.R, shielded=shielded
+        )
+        core.set_controller(self.controller)
+        core.r = d.r
+        core.hypothesis_radius = float(max(d.r_bar))
+        base.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
+        base.render_regions = (d.r, np.array(d.r_bar))
+        base.shield = self
+
+    @staticmethod
+    def hypothesis_problems(base: ColavParallelEnv, d: Design, shielded) -> list[str]:
+        """The hypotheses of Theorem 4.1 that ``base`` with design ``d`` violates."""
+        out = []
+        cfg = base.config
+        env_delta = cfg.delta
+        for i, a in enumerate(cfg.agents):
+            if env_delta[i] > d.delta[i] * (1 + 1e-12):
+                out.append(
+                    f"agent_{i}'s sensing error bound Delta_{i} = {env_delta[i]:.4g} m exceeds "
+                    f"the design's {d.delta[i]:.4g} m"
+                )
+            if not np.isclose(a.mu, d.mu[i], rtol=1e-9) or not np.isclose(
+                a.eta, d.eta[i], rtol=1e-9
+            ):
+                out.append(
+                    f"agent_{i}: env mu = {a.mu:.4g}, eta = {a.eta:.4g} differ from the design's "
+                    f"mu = {d.mu[i]:.4g}, eta = {d.eta[i]:.4g}"
+                )
+            if not a.R > d.r_bar[i] + env_delta[i]:
+                out.append(
+                    f"agent_{i}: R_{i} = {a.R:.4g} m must exceed r_bar_{i} + Delta_{i} = "
+                    f"{d.r_bar[i]:.4g} + {env_delta[i]:.4g} m"
+                )
+        if cfg.r_star > d.r:
+            out.append(f"design r = {d.r:.4g} m is below the env's r_star = {cfg.r_star:.4g} m")
+        if not all(shielded):
+            out.append("only one agent is shielded; the theorem needs both (Remark 4.2)")
+        return out

@@ -1,0 +1,1 @@
+"""train: PPO behind the shield, collision-rate evaluation, the paper's example."""
