@@ -26,7 +26,18 @@ __all__ = [
     "ColavParallelEnv",
     "BASE_INFO_KEYS",
     "SHIELD_INFO_KEYS",
+    "make_vec_env",
+    "ColavVecEnv",
 ]
+
+
+def __getattr__(name: str):
+    # the SB3 VecEnv needs stable-baselines3 (and torch): import it only when asked for
+    if name in ("make_vec_env", "ColavVecEnv"):
+        from colav_env import vec_env
+
+        return getattr(vec_env, name)
+    raise AttributeError(f"module 'colav_env' has no attribute {name!r}")
 
 
 def _register() -> None:

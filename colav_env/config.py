@@ -119,6 +119,8 @@ class EnvConfig:
     :param start_min_distance: random scenario: minimum start (and goal) separation [m]
     :param goal_tolerance: distance to goal counting as arrived [m]
     :param speed_tolerance: speed below which an arrived agent counts as stopped [m/s]
+    :param terminate_on_success: end the episode when both agents are at their goals
+        (``False`` keeps running to ``max_cycles``, e.g. to plot the paper's full 20 s)
     :param reward: :class:`RewardConfig`
     """
 
@@ -134,6 +136,7 @@ class EnvConfig:
     start_min_distance: float = 6.0
     goal_tolerance: float = 0.5
     speed_tolerance: float = 0.5
+    terminate_on_success: bool = True
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:

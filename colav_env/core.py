@@ -330,7 +330,7 @@ class BatchedCore:
             - w.effort * np.sum(actions**2, axis=-1)
             - w.time
         )
-        terminated = success | collision
+        terminated = (success & cfg.terminate_on_success) | collision
         truncated = (self.t >= cfg.max_cycles) & ~terminated
         info = {
             "distance": np.repeat(dist[:, None], N_AGENTS, axis=1),
@@ -340,6 +340,7 @@ class BatchedCore:
             "cost": np.repeat((step_min <= self.r)[:, None], N_AGENTS, axis=1).astype(float),
             "detected": detected.astype(float),
             "at_goal": at_goal.astype(float),
+            "success": np.repeat(success[:, None], N_AGENTS, axis=1).astype(float),
             "shield_active": active / S,
             "avoidance": avoid,
             "in_conflict": conflict.astype(float),
@@ -363,6 +364,7 @@ class BatchedCore:
             "cost": zeros.copy(),
             "detected": self.detected().astype(float),
             "at_goal": at_goal.astype(float),
+            "success": zeros.copy(),
             "shield_active": zeros.copy(),
             "avoidance": zeros.copy(),
             "in_conflict": zeros.copy(),

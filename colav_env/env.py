@@ -22,6 +22,7 @@ BASE_INFO_KEYS = (
     "cost",
     "detected",
     "at_goal",
+    "success",
 )
 #: info keys an :class:`shields.AvoidanceShield` adds
 SHIELD_INFO_KEYS = ("shield_active", "avoidance", "in_conflict")
@@ -95,15 +96,17 @@ class ColavParallelEnv(ParallelEnv):
 
     ## Episode end
     All agents terminate on a collision (true distance ≤ r* at any substep) or on success
-    (both within ``goal_tolerance`` of their goals and slower than ``speed_tolerance``);
-    all are truncated after ``max_cycles`` policy steps.
+    (both within ``goal_tolerance`` of their goals and slower than ``speed_tolerance``;
+    ``terminate_on_success=False`` disables the latter); all are truncated after
+    ``max_cycles`` policy steps.
 
     ## Infos (per agent, floats, identical keys at reset and every step)
     ``distance`` true distance at the end of the step [m]; ``min_distance`` minimum true
     distance over every substep so far this episode [m]; ``measured_distance`` ‖q_i − q̂_j‖
     of the latest measurement [m]; ``collision`` 1 if the true distance was ≤ r* in the step;
     ``cost`` 1 if it was ≤ r (the avoidance region Ω, the safe-RL cost signal);
-    ``detected``; ``at_goal``. A shield adds ``shield_active``, ``avoidance`` and
+    ``detected``; ``at_goal`` (this agent within tolerance and slow); ``success`` (1 when
+    the episode ended with both at their goals). A shield adds ``shield_active``, ``avoidance`` and
     ``in_conflict``.
 
     ## Starting state

@@ -30,7 +30,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +37,8 @@ from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
+
+from colav_env.atomic import atomic_write
 
 __all__ = ["AGENT_COLORS", "HumanViewer", "RenderScene", "render_rgb", "save_gif"]
 
@@ -517,22 +518,18 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: floa
     images = [Image.fromarray(np.ascontiguousarray(a), "RGB") for a in arrays]
     dest = Path(path)
     duration_ms = max(10, round(1000.0 / fps))
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            images[0].save(
-                fh,
-                format="GIF",
-                save_all=True,
-                append_images=images[1:],
-                loop=0,
-                duration=duration_ms,
-            )
-        os.replace(tmp, dest)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(
+        dest,
+        lambda fh: images[0].save(
+            fh,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            loop=0,
+            duration=duration_ms,
+        ),
+        mode="wb",
+    )
     return dest
 
 

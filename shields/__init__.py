@@ -12,7 +12,13 @@ from __future__ import annotations
 
 from shields import law
 from shields.design import Design, InfeasibleDesignError, design
-from shields.shield import AvoidanceShield, ShieldController, design_for
+from shields.shield import (
+    AvoidanceShield,
+    ShieldController,
+    design_for,
+    hypothesis_problems,
+    install,
+)
 
 __all__ = [
     "law",
@@ -22,4 +28,6 @@ __all__ = [
     "design_for",
     "AvoidanceShield",
     "ShieldController",
+    "hypothesis_problems",
+    "install",
 ]

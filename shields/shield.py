@@ -8,11 +8,13 @@ from collections.abc import Sequence
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from colav_env.config import EnvConfig
+from colav_env.core import BatchedCore
 from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
 from shields.design import Design, InfeasibleDesignError, design
 from shields.law import avoidance_control, check_law_parameters, combined_control
 
-__all__ = ["AvoidanceShield", "ShieldController", "design_for"]
+__all__ = ["AvoidanceShield", "ShieldController", "design_for", "install", "hypothesis_problems"]
 
 
 class ShieldController:
@@ -49,12 +51,13 @@ class ShieldController:
         return u, frac, conflict
 
 
-def design_for(env: ColavParallelEnv, **kwargs) -> Design:
+def design_for(env_or_config, **kwargs) -> Design:
     """Solve (9)–(10) for an env's own μ_i, η_i, R_i, r* and the Δ_i of its sensing models.
 
-    Keyword arguments go to :func:`shields.design` (``eps``, ``r``).
+    :param env_or_config: a colav env (possibly wrapped) or its :class:`colav_env.EnvConfig`
+    :param kwargs: passed to :func:`shields.design` (``eps``, ``r``, ``theta_step``)
     """
-    cfg = env.unwrapped.config
+    cfg = _config_of(env_or_config)
     return design(
         mu=tuple(a.mu for a in cfg.agents),
         eta=tuple(a.eta for a in cfg.agents),
@@ -65,6 +68,75 @@ def design_for(env: ColavParallelEnv, **kwargs) -> Design:
     )
 
 
+def _config_of(env_or_config) -> EnvConfig:
+    if isinstance(env_or_config, EnvConfig):
+        return env_or_config
+    cfg = getattr(getattr(env_or_config, "unwrapped", env_or_config), "config", None)
+    if not isinstance(cfg, EnvConfig):
+        raise TypeError(f"expected a colav env or EnvConfig, got {type(env_or_config).__name__}")
+    return cfg
+
+
+def hypothesis_problems(config: EnvConfig, d: Design, shielded=(True, True)) -> list[str]:
+    """The hypotheses of Theorem 4.1 that an env with ``config`` and design ``d`` violates.
+
+    Checked: Δ_i(env) ≤ Δ_i(design); μ_i, η_i of the design are the env's;
+    R_i > r̄_i + Δ_i; r ≥ r*; both agents shielded. (Starts are checked at reset.)
+    """
+    out = []
+    env_delta = config.delta
+    for i, a in enumerate(config.agents):
+        if env_delta[i] > d.delta[i] * (1 + 1e-12):
+            out.append(
+                f"agent_{i}'s sensing error bound Delta_{i} = {env_delta[i]:.4g} m exceeds "
+                f"the design's {d.delta[i]:.4g} m"
+            )
+        if not np.isclose(a.mu, d.mu[i], rtol=1e-9) or not np.isclose(a.eta, d.eta[i], rtol=1e-9):
+            out.append(
+                f"agent_{i}: env mu = {a.mu:.4g}, eta = {a.eta:.4g} differ from the design's "
+                f"mu = {d.mu[i]:.4g}, eta = {d.eta[i]:.4g}"
+            )
+        if not a.R > d.r_bar[i] + env_delta[i]:
+            out.append(
+                f"agent_{i}: R_{i} = {a.R:.4g} m must exceed r_bar_{i} + Delta_{i} = "
+                f"{d.r_bar[i]:.4g} + {env_delta[i]:.4g} m"
+            )
+    if config.r_star > d.r:
+        out.append(f"design r = {d.r:.4g} m is below the env's r_star = {config.r_star:.4g} m")
+    if not all(shielded):
+        out.append("only one agent is shielded; the theorem needs both (Remark 4.2)")
+    return out
+
+
+def install(
+    core: BatchedCore,
+    design: Design | None = None,
+    *,
+    strict: bool = True,
+    shielded: Sequence[bool] = (True, True),
+    stacklevel: int = 2,
+) -> tuple[Design, ShieldController]:
+    """Install the law as ``core``'s per-substep controller; every front shares this.
+
+    Sets the core's avoidance radius r (for the ``cost`` signal) to the design's and its
+    start clearance to max r̄_i (random starts redrawn outside W_i ∪ Ω, fixed ones raise).
+
+    :return: the design used and the installed controller
+    """
+    d = design_for(core.config) if design is None else design
+    for problem in hypothesis_problems(core.config, d, shielded):
+        if strict:
+            raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
+        warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=stacklevel + 1)
+    controller = ShieldController(
+        mu_bar=core.mu_bar, k=core.k, r=d.r, h=np.array(d.h), R=core.R, shielded=shielded
+    )
+    core.set_controller(controller)
+    core.r = d.r
+    core.hypothesis_radius = float(max(d.r_bar))
+    return d, controller
+
+
 class AvoidanceShield(BaseParallelWrapper):
     """Shield a colav env with the avoidance law of eqs. (2)–(5).
 
@@ -73,10 +145,10 @@ class AvoidanceShield(BaseParallelWrapper):
     controller, adds u_i^a and attenuates u_i^o by (1 − ‖u_i^a‖/μ̄_i) on every fresh
     measurement. Under the hypotheses of Theorem 4.1 the true distance stays > r.
 
-    Checked at construction (``ValueError`` if ``strict``, else a warning):
-    the env's Δ_i do not exceed the design's; R_i > r̄_i + Δ_i; the design's μ_i and η_i are
-    the env's; both agents shielded. At reset, random starts are redrawn until they lie
-    outside W_i ∪ Ω; fixed starts (the paper scenario, ``options``) inside raise.
+    Checked at construction (:class:`shields.InfeasibleDesignError` if ``strict``, else a
+    warning): the env's Δ_i do not exceed the design's; R_i > r̄_i + Δ_i; the design's μ_i
+    and η_i are the env's; both agents shielded. At reset, random starts are redrawn until
+    they lie outside W_i ∪ Ω; fixed starts (the paper scenario, ``options``) inside raise.
 
     Infos gain ``shield_active`` (fraction of the step's substeps with u^a ≠ 0),
     ``avoidance`` (max ‖u^a‖/μ̄_i over the step) and ``in_conflict`` (1 if the perceived
@@ -102,56 +174,16 @@ class AvoidanceShield(BaseParallelWrapper):
             raise TypeError(f"AvoidanceShield wraps a colav env, got {type(base).__name__}")
         if getattr(base, "shield", None) is not None:
             raise ValueError("this env already has an AvoidanceShield installed")
-        self.design = design_for(base) if design is None else design
-        self.strict = strict
         agents = list(base.possible_agents if agents is None else agents)
         unknown = set(agents) - set(base.possible_agents)
         if unknown:
             raise ValueError(f"unknown agents {sorted(unknown)}; have {base.possible_agents}")
-        shielded = np.array([a in agents for a in base.possible_agents])
+        shielded = tuple(a in agents for a in base.possible_agents)
         self.shielded_agents = tuple(agents)
-        for problem in self.hypothesis_problems(base, self.design, shielded):
-            if strict:
-                raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
-            warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=2)
-        d = self.design
-        core = base.core
-        self.controller = ShieldController(
-            mu_bar=core.mu_bar, k=core.k, r=d.r, h=np.array(d.h), R=core.R, shielded=shielded
+        self.strict = strict
+        self.design, self.controller = install(
+            base.core, design, strict=strict, shielded=shielded, stacklevel=3
         )
-        core.set_controller(self.controller)
-        core.r = d.r
-        core.hypothesis_radius = float(max(d.r_bar))
         base.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
-        base.render_regions = (d.r, np.array(d.r_bar))
+        base.render_regions = (self.design.r, np.array(self.design.r_bar))
         base.shield = self
-
-    @staticmethod
-    def hypothesis_problems(base: ColavParallelEnv, d: Design, shielded) -> list[str]:
-        """The hypotheses of Theorem 4.1 that ``base`` with design ``d`` violates."""
-        out = []
-        cfg = base.config
-        env_delta = cfg.delta
-        for i, a in enumerate(cfg.agents):
-            if env_delta[i] > d.delta[i] * (1 + 1e-12):
-                out.append(
-                    f"agent_{i}'s sensing error bound Delta_{i} = {env_delta[i]:.4g} m exceeds "
-                    f"the design's {d.delta[i]:.4g} m"
-                )
-            if not np.isclose(a.mu, d.mu[i], rtol=1e-9) or not np.isclose(
-                a.eta, d.eta[i], rtol=1e-9
-            ):
-                out.append(
-                    f"agent_{i}: env mu = {a.mu:.4g}, eta = {a.eta:.4g} differ from the design's "
-                    f"mu = {d.mu[i]:.4g}, eta = {d.eta[i]:.4g}"
-                )
-            if not a.R > d.r_bar[i] + env_delta[i]:
-                out.append(
-                    f"agent_{i}: R_{i} = {a.R:.4g} m must exceed r_bar_{i} + Delta_{i} = "
-                    f"{d.r_bar[i]:.4g} + {env_delta[i]:.4g} m"
-                )
-        if cfg.r_star > d.r:
-            out.append(f"design r = {d.r:.4g} m is below the env's r_star = {cfg.r_star:.4g} m")
-        if not all(shielded):
-            out.append("only one agent is shielded; the theorem needs both (Remark 4.2)")
-        return out

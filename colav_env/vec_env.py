@@ -1,0 +1,225 @@
+"""A native stable-baselines3 VecEnv over the batched core (parameter sharing).
+
+``n_scenes`` scenes of two agents give ``num_envs = 2 * n_scenes`` slots; slot
+``2*b + i`` is agent ``agent_i`` of scene ``b``. All slots share one policy. Dynamics,
+sensing, rewards, shield and info keys are the PettingZoo env's — the same
+:class:`colav_env.core.BatchedCore` runs both.
+
+Seeding: ``seed(s)`` (which ``PPO(seed=s)`` calls) gives scene b the seed ``s + b`` at the
+next ``reset()``, so scene b replays ``colav_v0.parallel_env().reset(seed=s + b)`` exactly.
+When a scene's episode ends, both its slots report ``done``, their infos carry
+``terminal_observation`` and ``TimeLimit.truncated`` (True for a time-limit end, so SB3
+bootstraps it), and the scene restarts from its own Generator.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
+
+from colav_env.config import EnvConfig, make_config
+from colav_env.core import N_AGENTS, BatchedCore
+from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS
+
+__all__ = ["ColavVecEnv", "make_vec_env", "MarkTruncations"]
+
+
+class ColavVecEnv(VecEnv):
+    """SB3 VecEnv of ``n_scenes`` × 2 agent slots; see the module docstring.
+
+    :param n_scenes: number of scenes B
+    :param config: the environment configuration
+    :param shield: ``False``; ``True`` to install the avoidance shield with the design
+        solved from ``config``; or a :class:`shields.Design`
+    :param shielded: with a shield, which agents apply it (default both)
+    :param strict: with a shield, raise (True) or warn when a hypothesis fails
+    """
+
+    def __init__(
+        self,
+        n_scenes: int,
+        config: EnvConfig,
+        *,
+        shield: Any = False,
+        shielded: tuple[bool, bool] = (True, True),
+        strict: bool = True,
+    ) -> None:
+        self.config = config
+        self.core = BatchedCore(config, n_scenes)
+        self.n_scenes = n_scenes
+        self.render_mode = None
+        self.design = None
+        self.info_keys: tuple[str, ...] = BASE_INFO_KEYS
+        if shield is not False and shield is not None:
+            from shields.shield import install
+
+            self.design, _ = install(
+                self.core, None if shield is True else shield, strict=strict, shielded=shielded
+            )
+            self.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
+        low, high = self.core.obs_bounds()
+        obs_space = spaces.Box(low, high, dtype=np.float32)
+        act_space = spaces.Box(-1.0, 1.0, (config.n_dof,), dtype=np.float32)
+        super().__init__(N_AGENTS * n_scenes, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._ep_return = np.zeros((n_scenes, N_AGENTS))
+        self._ep_len = np.zeros(n_scenes, dtype=np.int64)
+
+    # ------------------------------------------------------------------ seeding
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Scene b gets ``seed + b`` at the next reset (both its slots report that seed)."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        self._seeds = [seed + b for b in range(self.n_scenes) for _ in range(N_AGENTS)]
+        return self._seeds
+
+    # ------------------------------------------------------------------ API
+    def reset(self) -> np.ndarray:
+        seeds = self._seeds[::N_AGENTS]
+        if any(s is not None for s in seeds):
+            self.core.rngs = [
+                np.random.default_rng(s) if s is not None else rng
+                for s, rng in zip(seeds, self.core.rngs, strict=True)
+            ]
+        self.core.reset_scenes(range(self.n_scenes))
+        self._reset_seeds()
+        self._ep_return[:] = 0
+        self._ep_len[:] = 0
+        info = self.core.reset_info()
+        self.reset_infos = self._infos(info)
+        return self.core.observations().reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions, dtype=float)
+        n = self.config.n_dof
+        if a.shape != (self.num_envs, n):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {n}), got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            slot = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"action of slot {slot} (scene {slot // N_AGENTS}, agent_{slot % N_AGENTS}) "
+                f"must be finite, got {a[slot].tolist()}"
+            )
+        self._actions = a.reshape(self.n_scenes, N_AGENTS, n)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async()")
+        actions, self._actions = self._actions, None
+        out = self.core.step(actions)
+        obs = out.obs.reshape(self.num_envs, -1)
+        rewards = out.reward.reshape(-1).astype(np.float32)
+        done_scene = out.terminated | out.truncated
+        dones = np.repeat(done_scene, N_AGENTS)
+        infos = self._infos(out.info)
+        self._ep_return += out.reward
+        self._ep_len += 1
+        ended = np.flatnonzero(done_scene)
+        if ended.size:
+            for b in ended:
+                for i in range(N_AGENTS):
+                    slot = N_AGENTS * b + i
+                    infos[slot]["terminal_observation"] = obs[slot].copy()
+                    infos[slot]["TimeLimit.truncated"] = bool(out.truncated[b])
+                    infos[slot]["episode_return"] = float(self._ep_return[b, i])
+                    infos[slot]["episode_length"] = int(self._ep_len[b])
+            self._ep_return[ended] = 0
+            self._ep_len[ended] = 0
+            self.core.reset_scenes(ended)
+            fresh = self.core.observations()
+            for b in ended:
+                obs[N_AGENTS * b : N_AGENTS * (b + 1)] = fresh[b]
+        return obs, rewards, dones, infos
+
+    def _infos(self, info: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+        flat = {k: info[k].reshape(-1) for k in self.info_keys}
+        return [{k: float(flat[k][s]) for k in self.info_keys} for s in range(self.num_envs)]
+
+    def close(self) -> None:
+        pass
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def _indices(self, indices) -> list[int]:
+        return list(self._get_indices(indices))
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        """Attributes are shared by all slots (one core): the same value for each index."""
+        value = getattr(self, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        if indices is not None and len(self._indices(indices)) != self.num_envs:
+            raise ValueError("colav slots share one core: set_attr applies to all slots only")
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self):
+        raise NotImplementedError("render a single scene with colav_v0.parallel_env instead")
+
+
+def make_vec_env(
+    n_scenes: int,
+    *,
+    shield: Any = False,
+    seed: int | None = None,
+    shielded: tuple[bool, bool] = (True, True),
+    strict: bool = True,
+    config: EnvConfig | None = None,
+    **env_kwargs: Any,
+) -> ColavVecEnv:
+    """A :class:`ColavVecEnv` of ``n_scenes`` scenes (``2 * n_scenes`` slots).
+
+    :param n_scenes: number of scenes
+    :param shield: ``False``, ``True`` (design from the env) or a :class:`shields.Design`
+    :param seed: if given, the next ``reset()`` seeds scene b with ``seed + b``
+    :param shielded: with a shield, which agents apply it
+    :param strict: with a shield, raise (True) or warn when a hypothesis fails
+    :param config: a base :class:`colav_env.EnvConfig`
+    :param env_kwargs: the same options as ``colav_v0.parallel_env``
+    """
+    venv = ColavVecEnv(
+        n_scenes,
+        make_config(config, **env_kwargs),
+        shield=shield,
+        shielded=shielded,
+        strict=strict,
+    )
+    if seed is not None:
+        venv.seed(seed)
+    return venv
+
+
+class MarkTruncations(VecEnvWrapper):
+    """Add ``TimeLimit.truncated`` to a SuperSuit-built SB3 VecEnv's infos (DESIGN §5).
+
+    SuperSuit 3.11's ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` reports a
+    time-limit end as a plain ``done``, so SB3 does not bootstrap it. A colav episode ends by
+    termination exactly when ``success`` or ``collision`` is 1 in the final info, so every
+    other ``done`` is a truncation; this wrapper says so.
+
+    >>> import supersuit as ss
+    >>> venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 4,
+    ...                              base_class="stable_baselines3")   # doctest: +SKIP
+    >>> venv = MarkTruncations(venv)                                    # doctest: +SKIP
+    """
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rew, dones, infos = self.venv.step_wait()
+        for done, info in zip(dones, infos, strict=True):
+            if done:
+                ended = info.get("success", 0.0) or info.get("collision", 0.0)
+                info["TimeLimit.truncated"] = not ended
+        return obs, rew, dones, infos

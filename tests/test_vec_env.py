@@ -1,0 +1,133 @@
+"""The SB3 VecEnv over the batched core: equality with the PettingZoo env, auto-reset,
+truncation flags, seeding, and the SuperSuit path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from colav_env import SHIELD_INFO_KEYS, colav_v0, make_vec_env
+from colav_env.sensing import Exact
+from shields import AvoidanceShield
+
+
+def pz_env(shield: bool, **kw):
+    env = colav_v0.parallel_env(**kw)
+    return AvoidanceShield(env) if shield else env
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_scene_b_replays_the_pettingzoo_env_seeded_seed_plus_b(shield):
+    kw = {"max_cycles": 40}
+    venv = make_vec_env(3, shield=shield, seed=100, **kw)
+    obs = venv.reset()
+    b = 2
+    env = pz_env(shield, **kw)
+    o, _ = env.reset(seed=100 + b)
+    rng = np.random.default_rng(0)
+    episodes_ended = 0
+    for _ in range(100):  # spans two auto-resets (max_cycles = 40)
+        for i, agent in enumerate(env.possible_agents):
+            assert obs[2 * b + i].tobytes() == o[agent].tobytes()
+        acts = rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32)
+        obs, rew, dones, infos = venv.step(acts)
+        o, r, te, tr, inf = env.step({a: acts[2 * b + i] for i, a in enumerate(env.agents)})
+        for i, agent in enumerate(env.possible_agents):
+            assert rew[2 * b + i] == np.float32(r[agent])
+            assert infos[2 * b + i]["min_distance"] == inf[agent]["min_distance"]
+        if te["agent_0"] or tr["agent_0"]:
+            assert dones[2 * b] and dones[2 * b + 1]
+            for i, agent in enumerate(env.possible_agents):
+                term_obs = infos[2 * b + i]["terminal_observation"]
+                assert term_obs.tobytes() == o[agent].tobytes()
+                assert infos[2 * b + i]["TimeLimit.truncated"] == tr[agent]
+            o, _ = env.reset()  # no new seed: the scene's stream continues, as in the VecEnv
+            episodes_ended += 1
+        else:
+            assert not dones[2 * b]
+    assert episodes_ended >= 2
+
+
+def test_truncation_and_termination_flags():
+    venv = make_vec_env(2, seed=0, max_cycles=5, sensing=(Exact(), Exact()))
+    venv.reset()
+    for _ in range(4):
+        _, _, dones, _ = venv.step(np.zeros((4, 2), np.float32))
+        assert not dones.any()
+    _, _, dones, infos = venv.step(np.zeros((4, 2), np.float32))
+    assert dones.all()
+    assert all(info["TimeLimit.truncated"] is True for info in infos)
+    assert all(info["episode_length"] == 5 for info in infos)
+    # a head-on collision is a termination, not a truncation
+    venv = make_vec_env(1, seed=0, max_cycles=300, sensing=(Exact(), Exact()))
+    venv.reset()
+    venv.core.reset_scenes([0], {"q": [[-5.0, 0.0], [5.0, 0.0]], "goal": [[5, 0], [-5, 0]]})
+    push = np.array([[1.0, 0.0], [-1.0, 0.0]], np.float32)
+    for _ in range(300):
+        _, _, dones, infos = venv.step(push)
+        if dones[0]:
+            break
+    assert infos[0]["collision"] == 1.0 and infos[0]["TimeLimit.truncated"] is False
+
+
+def test_info_keys_identical_at_reset_and_step():
+    venv = make_vec_env(2, shield=True, seed=0)
+    venv.reset()
+    keys = set(venv.reset_infos[0])
+    assert set(SHIELD_INFO_KEYS) <= keys
+    _, _, _, infos = venv.step(np.zeros((4, 2), np.float32))
+    assert set(infos[0]) == keys
+
+
+def test_bad_actions_name_the_slot():
+    venv = make_vec_env(2, seed=0)
+    venv.reset()
+    a = np.zeros((4, 2), np.float32)
+    a[3, 1] = np.nan
+    with pytest.raises(ValueError, match="slot 3 .scene 1, agent_1"):
+        venv.step(a)
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros((3, 2), np.float32))
+
+
+def test_seed_is_reproducible_and_reseeds_only_at_reset():
+    v1, v2 = make_vec_env(2, seed=5), make_vec_env(2, seed=5)
+    assert v1.reset().tobytes() == v2.reset().tobytes()
+    v3 = make_vec_env(2, seed=6)
+    assert v3.reset().tobytes() != v1.reset().tobytes()
+
+
+def test_ppo_seed_is_reproducible():
+    from stable_baselines3 import PPO
+
+    params = []
+    for _ in range(2):
+        venv = make_vec_env(2, shield=True, max_cycles=30)
+        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=3, device="cpu")
+        model.learn(256)
+        params.append(
+            np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
+        )
+    np.testing.assert_array_equal(params[0], params[1])
+
+
+def test_supersuit_path_with_truncation_fix():
+    import supersuit as ss
+    from stable_baselines3 import PPO
+
+    from colav_env.vec_env import MarkTruncations
+
+    env = AvoidanceShield(colav_v0.parallel_env(max_cycles=8))
+    venv = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="stable_baselines3"
+    )
+    venv = MarkTruncations(venv)
+    venv.reset()
+    for _ in range(8):
+        _, _, dones, infos = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+    assert dones.all()
+    assert all(info["TimeLimit.truncated"] for info in infos)
+    assert all("terminal_observation" in info for info in infos)
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, device="cpu")
+    model.learn(128)
+    assert model.num_timesteps >= 128

@@ -1,0 +1,596 @@
+"""Evaluate a policy on colav, shielded or not: collision rate with exact intervals.
+
+    python -m train.evaluate --policy aggressive --shield --episodes 1000 --json out.json
+    python -m train.evaluate --policy runs/shielded/model.zip --no-shield --episodes 1000
+    python -m train.evaluate --policy goal --error-scale 2.0 --shield   # outside the theorem
+
+Episode e runs the scene ``colav_v0.parallel_env(...).reset(seed=seed + e)`` would give, so
+results do not depend on how many scenes run in parallel (``--n-scenes``).
+
+Outputs (``--json``, ``--csv``, ``--md``): the summary (episodes, collisions = episodes that
+entered the antitarget region ‖q_1 − q_2‖ ≤ r*, violations = episodes that entered Ω
+‖q_1 − q_2‖ ≤ r, success, each with an exact Clopper–Pearson 95% interval; minimum-distance
+statistics; time to goal; shield intervention rate; mean return; the configuration), the
+per-episode CSV and a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import math
+import pickle
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json, atomic_write_text
+from colav_env.config import EnvConfig, make_config
+from colav_env.core import BatchedCore
+from colav_env.sensing import Scaled
+from train.policies import BUILTIN, goal_policy
+
+__all__ = [
+    "clopper_pearson",
+    "load_policy",
+    "run_episodes",
+    "summarize",
+    "evaluate",
+    "stress_config",
+    "markdown_table",
+    "main",
+]
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper–Pearson) two-sided interval for a binomial proportion k/n.
+
+    :param k: successes (0 ≤ k ≤ n)
+    :param n: trials (n ≥ 1)
+    :param confidence: coverage, e.g. 0.95
+    """
+    from scipy.stats import beta
+
+    if not (isinstance(n, (int, np.integer)) and n >= 1 and 0 <= k <= n):
+        raise ValueError(f"need integers 0 <= k <= n, n >= 1; got k = {k}, n = {n}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    a = 1 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+# ---------------------------------------------------------------------- policies
+class TrainedPolicy:
+    """An SB3 model saved by :mod:`train.ppo`, with the observation statistics beside it.
+
+    Called on observations (..., obs_dim), returns deterministic actions (..., n) batched
+    through the network in one forward pass.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        from stable_baselines3 import PPO
+
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"no model file {path}")
+        self.model = PPO.load(str(path), device="cpu")
+        vn_path = path.with_name("vecnormalize.pkl")
+        if not vn_path.is_file():
+            raise ValueError(f"{path} needs its observation statistics {vn_path} beside it")
+        with vn_path.open("rb") as fh:
+            self.normalizer = pickle.load(fh)
+        self.path = str(path)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        flat = obs.reshape(-1, obs.shape[-1])
+        act, _ = self.model.predict(self.normalizer.normalize_obs(flat), deterministic=True)
+        return np.asarray(act, dtype=np.float32).reshape(obs.shape[:-1] + (-1,))
+
+
+def load_policy(spec: str, config: EnvConfig, seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """A batched policy from a name (``random``, ``goal``, ``aggressive``) or a model path."""
+    if spec == "random":
+        rng = np.random.default_rng([seed, 0x5EED])
+        return lambda obs: BUILTIN["random"](obs, rng)
+    if spec == "goal":
+        mu_bar = tuple(a.mu_bar for a in config.agents)
+        return lambda obs: goal_policy(obs, mu_bar=mu_bar)
+    if spec == "aggressive":
+        return BUILTIN["aggressive"]
+    if spec.endswith(".zip") or Path(spec).is_file():
+        return TrainedPolicy(spec)
+    raise ValueError(f"--policy must be random, goal, aggressive or a model .zip, got {spec!r}")
+
+
+# ---------------------------------------------------------------------- runs
+def stress_config(config: EnvConfig, error_scale: float) -> EnvConfig:
+    """``config`` with every sensing error multiplied by ``error_scale`` (Δ scales alike)."""
+    if error_scale == 1.0:
+        return config
+    agents = tuple(
+        dataclasses.replace(a, sensing=Scaled(a.sensing, error_scale)) for a in config.agents
+    )
+    return dataclasses.replace(config, agents=agents)
+
+
+@dataclass
+class EpisodeResults:
+    """Per-episode arrays (length = episodes)."""
+
+    seed: np.ndarray
+    collision: np.ndarray
+    violation: np.ndarray
+    success: np.ndarray
+    truncated: np.ndarray
+    min_distance: np.ndarray
+    length: np.ndarray
+    time_to_goal: np.ndarray
+    shield_intervention: np.ndarray
+    ep_return: np.ndarray
+    trajectories: list[np.ndarray]
+
+
+def run_episodes(
+    config: EnvConfig,
+    policy: Callable[[np.ndarray], np.ndarray],
+    *,
+    episodes: int,
+    seed: int,
+    shield: bool = True,
+    design=None,
+    shielded: tuple[bool, bool] = (True, True),
+    n_scenes: int = 256,
+    record: int = 0,
+    r: float | None = None,
+    progress: bool = False,
+) -> tuple[EpisodeResults, Any]:
+    """Run ``episodes`` episodes, ``n_scenes`` at a time, on the batched core.
+
+    :param config: the env configuration (the sensing actually applied)
+    :param policy: observations (B, N, obs_dim) -> actions (B, N, n)
+    :param episodes: how many episodes
+    :param seed: episode e is seeded ``seed + e``
+    :param shield: install the avoidance shield
+    :param design: the shield's design (``None``: solved for ``config``); a design made for
+        another config puts the run outside the theorem (warned)
+    :param shielded: which agents apply the shield
+    :param record: keep the positions of the first ``record`` episodes
+    :param r: Ω radius for violations when unshielded (default: the design's, else config.r)
+    :return: the per-episode results and the design used (or ``None``)
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    B = min(n_scenes, episodes)
+    core = BatchedCore(config, B)
+    used_design = None
+    if shield:
+        import warnings
+
+        from shields.shield import install
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            used_design, _ = install(core, design, strict=False, shielded=shielded)
+        for w in caught:
+            print(f"note: {w.message}", file=sys.stderr)
+    r_omega = r if r is not None else (used_design.r if used_design is not None else config.r)
+    core.r = r_omega
+    res = {
+        k: np.zeros(episodes)
+        for k in (
+            "collision",
+            "violation",
+            "success",
+            "truncated",
+            "min_distance",
+            "length",
+            "time_to_goal",
+            "shield_intervention",
+            "ep_return",
+        )
+    }
+    trajectories: list[list[np.ndarray]] = [[] for _ in range(min(record, episodes))]
+    scene_ep = np.full(B, -1)
+    ret = np.zeros((B, 2))
+    active_sum = np.zeros(B)
+    nxt = 0
+
+    def start(b: int) -> None:
+        nonlocal nxt
+        core.rngs[b] = np.random.default_rng(seed + nxt)
+        core.reset_scenes([b])
+        scene_ep[b] = nxt
+        ret[b] = 0
+        active_sum[b] = 0
+        if nxt < len(trajectories):
+            trajectories[nxt].append(core.q[b].copy())
+        nxt += 1
+
+    for b in range(B):
+        start(b)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc="episodes", unit="ep", file=sys.stderr)
+    done_count = 0
+    while (scene_ep >= 0).any():
+        acts = np.asarray(policy(core.observations()), dtype=float)
+        acts[scene_ep < 0] = 0.0
+        if not np.isfinite(acts).all():
+            raise ValueError("the policy returned non-finite actions")
+        out = core.step(acts)
+        ret += out.reward
+        active_sum += out.info["shield_active"].mean(axis=1)
+        for b in np.flatnonzero(scene_ep >= 0):
+            e = scene_ep[b]
+            if e < len(trajectories):
+                trajectories[e].append(core.q[b].copy())
+        ended = np.flatnonzero((out.terminated | out.truncated) & (scene_ep >= 0))
+        for b in ended:
+            e = scene_ep[b]
+            length = int(core.t[b])
+            md = float(core.min_dist[b])
+            res["collision"][e] = md <= config.r_star
+            res["violation"][e] = md <= r_omega
+            res["success"][e] = out.info["success"][b, 0]
+            res["truncated"][e] = out.truncated[b]
+            res["min_distance"][e] = md
+            res["length"][e] = length
+            res["time_to_goal"][e] = length * config.dt if res["success"][e] else np.nan
+            res["shield_intervention"][e] = active_sum[b] / length
+            res["ep_return"][e] = ret[b].mean()
+            done_count += 1
+            if nxt < episodes:
+                start(b)
+            else:
+                scene_ep[b] = -1
+        if bar is not None and ended.size:
+            bar.update(ended.size)
+    if bar is not None:
+        bar.close()
+    results = EpisodeResults(
+        seed=seed + np.arange(episodes),
+        collision=res["collision"].astype(bool),
+        violation=res["violation"].astype(bool),
+        success=res["success"].astype(bool),
+        truncated=res["truncated"].astype(bool),
+        min_distance=res["min_distance"],
+        length=res["length"].astype(int),
+        time_to_goal=res["time_to_goal"],
+        shield_intervention=res["shield_intervention"],
+        ep_return=res["ep_return"],
+        trajectories=[np.array(t) for t in trajectories],
+    )
+    return results, used_design
+
+
+def _rate(k: int, n: int) -> dict[str, Any]:
+    lo, hi = clopper_pearson(k, n)
+    return {"count": int(k), "rate": k / n, "ci95": [lo, hi]}
+
+
+def summarize(res: EpisodeResults, *, r: float, r_star: float) -> dict[str, Any]:
+    """The evaluation summary (see the module docstring)."""
+    n = len(res.seed)
+    md = res.min_distance
+    ttg = res.time_to_goal[res.success]
+    col, vio, suc = (
+        _rate(res.collision.sum(), n),
+        _rate(res.violation.sum(), n),
+        _rate(res.success.sum(), n),
+    )
+    return {
+        "episodes": n,
+        "collisions": col["count"],
+        "collision_rate": col["rate"],
+        "collision_rate_ci95": col["ci95"],
+        "violations": vio["count"],
+        "violation_rate": vio["rate"],
+        "violation_rate_ci95": vio["ci95"],
+        "successes": suc["count"],
+        "success_rate": suc["rate"],
+        "success_rate_ci95": suc["ci95"],
+        "truncations": int(res.truncated.sum()),
+        "min_distance": {
+            "mean": float(md.mean()),
+            "min": float(md.min()),
+            **{f"q{int(q * 100):02d}": float(np.quantile(md, q)) for q in (0.01, 0.05, 0.5, 0.95)},
+        },
+        "time_to_goal": {
+            "n": int(ttg.size),
+            "mean": float(ttg.mean()) if ttg.size else None,
+            "median": float(np.median(ttg)) if ttg.size else None,
+            "max": float(ttg.max()) if ttg.size else None,
+        },
+        "shield_intervention_rate": float(res.shield_intervention.mean()),
+        "mean_return": float(res.ep_return.mean()),
+        "r": r,
+        "r_star": r_star,
+    }
+
+
+def evaluate(
+    *,
+    policy: str = "goal",
+    shield: bool = True,
+    episodes: int = 1000,
+    seed: int = 10_000,
+    n_scenes: int = 256,
+    error_scale: float = 1.0,
+    unshielded_agent: int | None = None,
+    record: int = 0,
+    progress: bool = False,
+    **env_kwargs: Any,
+) -> tuple[dict[str, Any], EpisodeResults]:
+    """Evaluate one configuration; returns ``(summary, per-episode results)``.
+
+    The shield's design is always solved for the env at ``error_scale = 1``; other scales
+    stress it with errors the design did not allow for (outside Theorem 4.1 when > 1).
+    """
+    if not (math.isfinite(error_scale) and error_scale >= 0):
+        raise ValueError(f"error_scale must be finite and >= 0, got {error_scale}")
+    if unshielded_agent not in (None, 0, 1):
+        raise ValueError(f"unshielded_agent must be 0, 1 or None, got {unshielded_agent!r}")
+    base = make_config(**env_kwargs)
+    design = None
+    if shield:
+        from shields.shield import design_for
+
+        design = design_for(base)
+    r = design.r if design is not None else _reference_r(base)
+    config = stress_config(base, error_scale)
+    shielded = tuple(i != unshielded_agent for i in range(2))
+    pol = load_policy(policy, config, seed)
+    res, used = run_episodes(
+        config,
+        pol,
+        episodes=episodes,
+        seed=seed,
+        shield=shield,
+        design=design,
+        shielded=shielded,
+        n_scenes=n_scenes,
+        record=record,
+        r=r,
+        progress=progress,
+    )
+    summary = summarize(res, r=r, r_star=config.r_star)
+    summary["config"] = {
+        "policy": policy,
+        "shield": shield,
+        "seed": seed,
+        "error_scale": error_scale,
+        "unshielded_agent": unshielded_agent,
+        "delta_designed": list(base.delta),
+        "delta_actual": list(config.delta),
+        "env_options": {k: repr(v) for k, v in env_kwargs.items()},
+        "design": None if used is None else used.to_dict(),
+    }
+    return summary, res
+
+
+def _reference_r(config: EnvConfig) -> float:
+    """Ω radius reported for unshielded runs: the r of the design the shield would use, so
+    shielded and unshielded violations count the same region."""
+    try:
+        from shields.shield import design_for
+
+        return design_for(config).r
+    except ValueError:  # no feasible design for this env: report against config.r
+        return config.r
+
+
+# ---------------------------------------------------------------------- outputs
+def write_csv(path: Path, res: EpisodeResults) -> None:
+    """Per-episode results, atomically."""
+    cols = [
+        "seed",
+        "collision",
+        "violation",
+        "success",
+        "truncated",
+        "min_distance",
+        "length",
+        "time_to_goal",
+        "shield_intervention",
+        "ep_return",
+    ]
+
+    def write(fh) -> None:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for i in range(len(res.seed)):
+            w.writerow([_csv_value(getattr(res, c)[i]) for c in cols])
+
+    atomic_write(path, write)
+
+
+def _csv_value(v: Any) -> Any:
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return "" if np.isnan(v) else f"{float(v):.6g}"
+    return int(v)
+
+
+def markdown_table(rows: dict[str, dict[str, Any]]) -> str:
+    """A markdown table, one row per named summary."""
+    head = (
+        "| run | episodes | collisions (≤ r*) | rate [95% CI] | Ω violations (≤ r) | "
+        "success [95% CI] | min dist (min / q01 / mean) m | shield active |"
+    )
+    sep = "|" + "---|" * 8
+    lines = [head, sep]
+    for name, s in rows.items():
+        lo, hi = s["collision_rate_ci95"]
+        slo, shi = s["success_rate_ci95"]
+        md = s["min_distance"]
+        lines.append(
+            f"| {name} | {s['episodes']} | {s['collisions']} | {s['collision_rate']:.3f} "
+            f"[{lo:.3f}, {hi:.3f}] | {s['violations']} | {s['success_rate']:.3f} "
+            f"[{slo:.3f}, {shi:.3f}] | {md['min']:.2f} / {md['q01']:.2f} / {md['mean']:.2f} | "
+            f"{s['shield_intervention_rate']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def figure_min_distance(path: Path, runs: dict[str, np.ndarray], *, r: float, r_star: float):
+    """Histogram of per-episode minimum distances with r and r* marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    hi = max(float(np.max(v)) for v in runs.values())
+    bins = np.linspace(0, min(hi, 12.0), 60)
+    for name, md in runs.items():
+        ax.hist(np.clip(md, 0, bins[-1]), bins=bins, alpha=0.55, label=name)
+    ax.axvline(r_star, color="k", lw=2, label=f"r* = {r_star:g} m (collision)")
+    ax.axvline(r, color="tab:red", ls="--", lw=2, label=f"r = {r:.2f} m (Ω)")
+    ax.set(xlabel="minimum distance over the episode [m]", ylabel="episodes")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+
+
+def figure_trajectories(path: Path, res: EpisodeResults, *, r: float, title: str):
+    """A few recorded episodes' paths; Ω drawn at the closest approach."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(res.trajectories)
+    if k == 0:
+        raise ValueError("no trajectories recorded (record > 0)")
+    cols = min(k, 3)
+    rows = math.ceil(k / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+    for e, traj in enumerate(res.trajectories):
+        ax = axes[e // cols][e % cols]
+        d = np.linalg.norm(traj[:, 0] - traj[:, 1], axis=-1)
+        t_min = int(np.argmin(d))
+        for i, c in enumerate(("tab:blue", "tab:orange")):
+            ax.plot(traj[:, i, 0], traj[:, i, 1], color=c, lw=1.2, label=f"agent_{i}")
+            ax.plot(*traj[0, i, :2], "o", color=c)
+            ax.add_patch(plt.Circle(traj[t_min, i, :2], r, fill=False, color=c, lw=1.5))
+        ax.set_title(f"episode {e}: min {d.min():.2f} m", fontsize=9)
+        ax.set_aspect("equal")
+    for e in range(k, rows * cols):
+        axes[e // cols][e % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+
+
+def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]]):
+    """Collision and Ω-violation rate (with 95% CIs) against the sensing-error scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, pts in sweep.items():
+        x = np.array([p[0] for p in pts])
+        for ax, key in zip(axes, ("collision_rate", "violation_rate"), strict=True):
+            y = np.array([p[1][key] for p in pts])
+            ci = np.array([p[1][key + "_ci95"] for p in pts])
+            ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=name)
+    for ax, what in zip(axes, ("collision (≤ r*)", "Ω violation (≤ r)"), strict=True):
+        ax.axvline(1.0, color="gray", ls=":", lw=1)
+        ax.set(xlabel="sensing error / designed Δ", ylabel=f"{what} rate", ylim=(-0.02, 1.02))
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+
+
+# ---------------------------------------------------------------------- CLI
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--policy", default="goal", help="random, goal, aggressive or PATH/model.zip")
+    p.add_argument(
+        "--shield",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="evaluate behind the avoidance shield",
+    )
+    p.add_argument("--episodes", type=int, default=1000, help="number of episodes")
+    p.add_argument("--seed", type=int, default=10_000, help="episode e uses seed + e")
+    p.add_argument("--n-scenes", type=int, default=256, help="episodes run in parallel")
+    p.add_argument("--scenario", default="random", help="random or paper")
+    p.add_argument("--max-cycles", type=int, default=300, help="policy steps per episode")
+    p.add_argument(
+        "--error-scale",
+        type=float,
+        default=1.0,
+        help="multiply every sensing error (design kept for scale 1)",
+    )
+    p.add_argument(
+        "--unshielded-agent",
+        type=int,
+        choices=(0, 1),
+        default=None,
+        help="leave this agent without the avoidance law (Remark 4.2)",
+    )
+    p.add_argument("--json", type=Path, help="write the summary JSON here")
+    p.add_argument("--csv", type=Path, help="write per-episode results here")
+    p.add_argument("--md", type=Path, help="write a markdown table here")
+    p.add_argument("--figures", type=Path, help="directory for the figures")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    a = p.parse_args(argv)
+    try:
+        if a.episodes < 1 or a.n_scenes < 1:
+            raise ValueError("--episodes and --n-scenes must be >= 1")
+        summary, res = evaluate(
+            policy=a.policy,
+            shield=a.shield,
+            episodes=a.episodes,
+            seed=a.seed,
+            n_scenes=a.n_scenes,
+            error_scale=a.error_scale,
+            unshielded_agent=a.unshielded_agent,
+            record=6 if a.figures else 0,
+            progress=a.progress,
+            scenario=a.scenario,
+            max_cycles=a.max_cycles,
+        )
+    except ValueError as exc:
+        print(f"train.evaluate: {exc}", file=sys.stderr)
+        return 2
+
+    name = f"{a.policy} {'shielded' if a.shield else 'unshielded'}"
+    table = markdown_table({name: summary})
+    print(table, end="")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(a.json, summary)
+    if a.csv:
+        a.csv.parent.mkdir(parents=True, exist_ok=True)
+        write_csv(a.csv, res)
+    if a.md:
+        a.md.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(a.md, table)
+    if a.figures:
+        figure_min_distance(
+            a.figures / "min_distance.png",
+            {name: res.min_distance},
+            r=summary["r"],
+            r_star=summary["r_star"],
+        )
+        figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
