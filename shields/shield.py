@@ -46,7 +46,9 @@ class ShieldController:
         on = detected & self.shielded
         u_a = np.where(on[..., None], u_a, 0.0)
         u = combined_control(u_o, u_a, v, mu_bar=self.mu_bar, k=self.k)
-        frac = np.linalg.norm(u_a, axis=-1) / self.mu_bar
+        # ‖μ̄ q/‖q‖‖ can be μ̄(1 + 1 ulp); combined_control already rejects anything larger,
+        # so the clip removes only rounding and keeps the info in [0, 1] as documented
+        frac = np.minimum(np.linalg.norm(u_a, axis=-1) / self.mu_bar, 1.0)
         conflict = on & (np.linalg.norm(q_hat_rel, axis=-1) < self.h)
         return u, frac, conflict
 
@@ -96,10 +98,11 @@ def hypothesis_problems(config: EnvConfig, d: Design, shielded=(True, True)) -> 
                 f"agent_{i}: env mu = {a.mu:.4g}, eta = {a.eta:.4g} differ from the design's "
                 f"mu = {d.mu[i]:.4g}, eta = {d.eta[i]:.4g}"
             )
-        if not a.R > d.r_bar[i] + env_delta[i]:
+        delta_i = max(d.delta[i], env_delta[i])  # the law needs h_i = r̄_i + Δ_i(design) < R_i
+        if not a.R > d.r_bar[i] + delta_i:
             out.append(
                 f"agent_{i}: R_{i} = {a.R:.4g} m must exceed r_bar_{i} + Delta_{i} = "
-                f"{d.r_bar[i]:.4g} + {env_delta[i]:.4g} m"
+                f"{d.r_bar[i]:.4g} + {delta_i:.4g} m"
             )
     if config.r_star > d.r:
         out.append(f"design r = {d.r:.4g} m is below the env's r_star = {config.r_star:.4g} m")
@@ -128,6 +131,13 @@ def install(
         if strict:
             raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
         warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=stacklevel + 1)
+    h_over_R = [i for i in range(len(d.h)) if not d.h[i] < core.R[i]]
+    if h_over_R:  # eq. (5) itself is undefined then (R² − h² ≤ 0): no law to run, strict or not
+        i = h_over_R[0]
+        raise InfeasibleDesignError(
+            f"agent_{i}: the law needs h_{i} = r_bar_{i} + Delta_{i} = {d.h[i]:.4g} m < "
+            f"R_{i} = {core.R[i]:.4g} m (eq. 5); enlarge R or redesign"
+        )
     controller = ShieldController(
         mu_bar=core.mu_bar, k=core.k, r=d.r, h=np.array(d.h), R=core.R, shielded=shielded
     )
