@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     for label, policy, shield in (
         ("PPO shielded, shield on", model["shielded"], True),
         ("goal, shield on", "goal", True),
-        ("goal, shield off", "goal", False),
+        ("PPO unshielded, shield off", model["unshielded"], False),
     ):
         sweep[label] = []
         for scale in args.sweep_scales:
