@@ -11,6 +11,7 @@ from colav_env.colav_v0 import env, parallel_env, raw_env
 from colav_env.config import AgentConfig, EnvConfig, RewardConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
+from colav_env.single import ColavSingleEnv, register_gymnasium
 
 __all__ = [
     "colav_v0",
@@ -24,6 +25,7 @@ __all__ = [
     "make_config",
     "BatchedCore",
     "ColavParallelEnv",
+    "ColavSingleEnv",
     "BASE_INFO_KEYS",
     "SHIELD_INFO_KEYS",
     "make_vec_env",
@@ -50,3 +52,4 @@ def _register() -> None:
 
 
 _register()
+register_gymnasium()

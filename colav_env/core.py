@@ -12,9 +12,15 @@ Per policy step (``dt``), for each of ``substeps`` physics substeps of ``h = dt/
 3. positions enter the delay history and each agent takes a fresh measurement
    ``q̂_j = q_j + d_i`` from its sensing model.
 
-Randomness: scene b owns ``rngs[b]`` (a ``numpy.random.Generator``); scenario draws and
-sensing noise for that scene come from it alone, so a scene's trajectory does not depend on
-how many other scenes run beside it.
+Randomness: scene b owns a xoshiro256** stream (``rng_state[b]``, seeded from
+``numpy.random.SeedSequence``); scenario draws and sensing noise for that scene come from it
+alone, so a scene's trajectory does not depend on how many other scenes run beside it.
+
+Execution: with built-in sensing models and controllers the whole policy step runs in the
+compiled kernel (:mod:`colav_env.kernels`), parallel over scenes for large batches; a
+user-defined sensing model or controller runs the NumPy path :meth:`BatchedCore._step_numpy`
+through the Python protocols. Both consume the same random numbers in the same order and
+agree to rounding (tested).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
+from colav_env import kernels as K
 from colav_env.config import EnvConfig
 from colav_env.dynamics import action_to_objective, damped_objective, zoh_step
 from colav_env.sensing import SensingContext
@@ -125,8 +132,22 @@ class BatchedCore:
         self.err_norm = np.zeros((B, N_AGENTS))  # ‖d_i‖ of the latest measurement
         self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
         self.min_dist = np.full(B, np.inf)
-        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(B)]
+        self.rng_state = K.seed_states([None] * B)
         self._id = np.eye(N_AGENTS)
+        try:
+            progs = [K.compile_sensing(m, n, self.h) for m in self.models]
+            self._terms = K.pack_terms(progs, n)
+        except K.NotCompilable:
+            self._terms = None  # a user-defined model: the NumPy path
+        #: run compiled kernels when possible (set False to force the NumPy path)
+        self.use_kernels = True
+        self._out_obs = np.zeros((B, N_AGENTS, obs_dim(n)), dtype=np.float32)
+        self._out_reward = np.zeros((B, N_AGENTS))
+        self._out_term = np.zeros(B, dtype=np.bool_)
+        self._out_trunc = np.zeros(B, dtype=np.bool_)
+        self._out_info = np.zeros((B, N_AGENTS, len(K.INFO_COLUMNS)))
+        w = config.reward
+        self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
 
     # ------------------------------------------------------------------ controller hook
     def set_controller(self, controller: Controller | None) -> None:
@@ -161,53 +182,36 @@ class BatchedCore:
             self.err_norm[idx, i] = np.linalg.norm(d, axis=-1)
 
     def _draw(self, scenes: Sequence[int], rows: int) -> np.ndarray:
-        """U[0,1) draws (rows, len(scenes), K) from each scene's own Generator."""
-        K = sum(self.n_uniform)
-        out = np.empty((rows, len(scenes), K))
-        if K:
-            for col, b in enumerate(scenes):
-                out[:, col] = self.rngs[b].random((rows, K))
-        return out
+        """U[0,1) draws (rows, len(scenes), K) from each scene's own stream."""
+        return K.draw_uniforms(self.rng_state, np.asarray(scenes), rows, sum(self.n_uniform))
 
     # ------------------------------------------------------------------ reset
     def seed(self, seeds: Sequence[int | None]) -> None:
-        """Give scene b a new Generator ``default_rng(seeds[b])``."""
+        """Seed scene b's stream from ``SeedSequence(seeds[b])`` (``None``: fresh entropy)."""
         if len(seeds) != self.B:
             raise ValueError(f"need {self.B} seeds, got {len(seeds)}")
-        self.rngs = [np.random.default_rng(s) for s in seeds]
+        self.rng_state = K.seed_states(list(seeds))
 
-    def _draw_random_scenario(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Starts and goals whose straight paths cross at a common point (so they interact).
+    def seed_scene(self, b: int, seed: int | None) -> None:
+        """Seed scene b's stream alone."""
+        self.rng_state[b] = K.seed_states([seed])[0]
 
-        Each agent's path is a line through a crossing point c, uniform in the central half of
-        the arena, in a uniform random direction; start and goal lie 0.4–0.9 arena
-        half-widths before and after c. Draws are rejected until starts and goals are inside
-        the arena and farther apart than the start clearance.
+    def _draw_random_scenarios(self, scenes: list[int]) -> None:
+        """Starts and goals whose straight paths cross at a common point (so they interact),
+        into ``q`` and ``goal`` of ``scenes``; see :func:`colav_env.kernels.reset_random_kernel`.
         """
-        cfg, n = self.config, self.n
-        L = cfg.arena
+        L = self.config.arena
         clearance = self._start_clearance()
-        for _ in range(200):
-            m = 64  # candidates per round, vectorized
-            c = rng.uniform(-L / 2, L / 2, size=(m, 1, n))
-            d = rng.standard_normal((m, N_AGENTS, n))
-            d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
-            s = rng.uniform(0.4 * L, 0.9 * L, size=(m, N_AGENTS, 1))
-            g = rng.uniform(0.4 * L, 0.9 * L, size=(m, N_AGENTS, 1))
-            start, goal = c - s * d, c + g * d
-            ok = (
-                (np.abs(start) <= L).all(axis=(1, 2))
-                & (np.abs(goal) <= L).all(axis=(1, 2))
-                & (np.linalg.norm(start[:, 0] - start[:, 1], axis=-1) > clearance)
-                & (np.linalg.norm(goal[:, 0] - goal[:, 1], axis=-1) > clearance)
+        failed = K.reset_random_kernel(
+            np.asarray(scenes, dtype=np.int64), self.rng_state, L, clearance, self.q, self.goal,
+            12_800,
+        )  # fmt: skip
+        if failed >= 0:
+            raise RuntimeError(
+                f"could not draw a random scenario with starts and goals {clearance} m apart "
+                f"in an arena of half-width {L} m; enlarge `arena` or lower "
+                "`start_min_distance`"
             )
-            hits = np.flatnonzero(ok)
-            if hits.size:
-                return start[hits[0]], goal[hits[0]]
-        raise RuntimeError(
-            f"could not draw a random scenario with starts and goals {clearance} m apart in "
-            f"an arena of half-width {L} m; enlarge `arena` or lower `start_min_distance`"
-        )
 
     def _start_clearance(self) -> float:
         c = self.config.start_min_distance
@@ -239,35 +243,45 @@ class BatchedCore:
         """
         scenes = list(scenes)
         n = self.n
+        if options:
+            options = dict(options)
+            unknown = set(options) - {"q", "v", "goal"}
+            if unknown:  # other wrappers' options pass through; say so, once per call
+                warnings.warn(
+                    f"colav ignores reset option(s) {sorted(unknown)}; it reads q, v, goal",
+                    stacklevel=3,
+                )
+        fixed = bool(options) and bool({"q", "v", "goal"} & set(options))
+        if self.config.scenario == "random":
+            self._draw_random_scenarios(scenes)
         for b in scenes:
-            rng = self.rngs[b]
             if self.config.scenario == "paper":
                 q0 = np.array([np.full(n, -8.0), np.full(n, 8.0)])
                 g0 = q0[::-1].copy()
             else:
-                q0, g0 = self._draw_random_scenario(rng)
+                q0, g0 = self.q[b].copy(), self.goal[b].copy()
             v0 = np.zeros((N_AGENTS, n))
-            if options:
-                options = dict(options)
-                unknown = set(options) - {"q", "v", "goal"}
-                if unknown:  # other wrappers' options pass through; say so, once per call
-                    warnings.warn(
-                        f"colav ignores reset option(s) {sorted(unknown)}; it reads q, v, goal",
-                        stacklevel=3,
-                    )
+            if fixed:
                 q0 = self._option(options, "q", q0)
                 v0 = self._option(options, "v", v0)
                 g0 = self._option(options, "goal", g0)
-            if options or self.config.scenario == "paper":
+            if fixed or self.config.scenario == "paper":
                 self._check_start(
-                    q0, v0, f"scenario {self.config.scenario!r}" if not options else "reset options"
+                    q0, v0, "reset options" if fixed else f"scenario {self.config.scenario!r}"
                 )
             self.q[b], self.v[b], self.goal[b] = q0, v0, g0
             self.hist[:, b] = q0  # at rest at the start before t = 0
             self.t[b] = 0
             self.min_dist[b] = np.linalg.norm(q0[0] - q0[1])
-        u = self._draw(scenes, 1)[0]
-        self._measure(scenes, u)
+        if self._terms is not None and self.use_kernels:
+            types, coef, kdel, fpar = self._terms
+            K.measure_kernel(
+                np.asarray(scenes, dtype=np.int64), self.q, self.v, self.hist, self.ptr, types,
+                coef, kdel, fpar, self.rng_state, self.q_meas, self.err_norm,
+            )  # fmt: skip
+        else:
+            u = self._draw(scenes, 1)[0]
+            self._measure(scenes, u)
 
     def _option(self, options: dict, key: str, default: np.ndarray) -> np.ndarray:
         if key not in options:
@@ -286,11 +300,44 @@ class BatchedCore:
         dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
         return dist[:, None] <= self.R[None, :]
 
+    def _controller_params(self):
+        """(mode, shielded, r, h, K^a) of a built-in controller, or None for another one."""
+        c = self.controller
+        if isinstance(c, DampedController) and np.array_equal(c.k, self.k):
+            return 0, np.zeros(N_AGENTS, np.bool_), 1.0, np.ones(N_AGENTS), np.zeros(N_AGENTS)
+        kernel_params = getattr(c, "kernel_params", None)
+        return None if kernel_params is None else kernel_params(self)
+
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
 
         The caller validates the actions (finite, right shape); this method assumes them.
         """
+        ctrl = self._controller_params() if (self._terms is not None and self.use_kernels) else None
+        if ctrl is None:
+            return self._step_numpy(actions)
+        mode, shielded, r_law, h_law, ka = ctrl
+        cfg = self.config
+        types, coef, kdel, fpar = self._terms
+        K.step_kernel(
+            self.q, self.v, self.goal, self.hist, self.ptr, self.q_meas, self.err_norm, self.t,
+            self.min_dist, self.rng_state, np.ascontiguousarray(actions, dtype=np.float64),
+            self.mu_bar, self.k, self.R, types, coef, kdel, fpar,
+            mode, shielded, r_law, h_law, ka,
+            self.substeps, self.h, self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
+            cfg.terminate_on_success, cfg.max_cycles, self._w,
+            self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
+            parallel=self.B >= 64,
+        )  # fmt: skip
+        self.ptr = (self.ptr + self.substeps) % self.H
+        info = {k: self._out_info[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
+        return StepOutput(
+            self._out_obs.copy(), self._out_reward.copy(), self._out_term.copy(),
+            self._out_trunc.copy(), {k: v.copy() for k, v in info.items()},
+        )  # fmt: skip
+
+    def _step_numpy(self, actions: np.ndarray) -> StepOutput:
+        """The NumPy path of :meth:`step` (user-defined sensing models or controllers)."""
         cfg = self.config
         B, S, h = self.B, self.substeps, self.h
         u_o = action_to_objective(actions, self.mu_bar)

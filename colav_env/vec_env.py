@@ -79,11 +79,9 @@ class ColavVecEnv(VecEnv):
     # ------------------------------------------------------------------ API
     def reset(self) -> np.ndarray:
         seeds = self._seeds[::N_AGENTS]
-        if any(s is not None for s in seeds):
-            self.core.rngs = [
-                np.random.default_rng(s) if s is not None else rng
-                for s, rng in zip(seeds, self.core.rngs, strict=True)
-            ]
+        for b, s in enumerate(seeds):
+            if s is not None:
+                self.core.seed_scene(b, s)
         self.core.reset_scenes(range(self.n_scenes))
         self._reset_seeds()
         self._ep_return[:] = 0

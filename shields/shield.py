@@ -12,7 +12,7 @@ from colav_env.config import EnvConfig
 from colav_env.core import BatchedCore
 from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
 from shields.design import Design, InfeasibleDesignError, design
-from shields.law import avoidance_control, check_law_parameters, combined_control
+from shields.law import avoidance_control, check_law_parameters, combined_control, k_a
 
 __all__ = ["AvoidanceShield", "ShieldController", "design_for", "install", "hypothesis_problems"]
 
@@ -40,6 +40,14 @@ class ShieldController:
         self.R = np.asarray(R, dtype=float)
         self.shielded = np.asarray(shielded, dtype=bool)
         check_law_parameters(mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
+
+    def kernel_params(self, core):
+        """The compiled kernel's view of this controller: (mode, shielded, r, h, K^a)."""
+        if not (np.array_equal(self.mu_bar, core.mu_bar) and np.array_equal(self.k, core.k)
+                and np.array_equal(self.R, core.R)):  # fmt: skip
+            return None  # built for another core: let the NumPy path run it as given
+        ka = k_a(self.mu_bar, self.r, self.h, self.R)
+        return 1, self.shielded.copy(), self.r, self.h.copy(), np.asarray(ka, dtype=float)
 
     def __call__(self, u_o, q, v, q_hat_rel, detected):
         u_a = avoidance_control(q_hat_rel, mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)

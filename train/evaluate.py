@@ -204,7 +204,7 @@ def run_episodes(
 
     def start(b: int) -> None:
         nonlocal nxt
-        core.rngs[b] = np.random.default_rng(seed + nxt)
+        core.seed_scene(b, seed + nxt)
         core.reset_scenes([b])
         scene_ep[b] = nxt
         ret[b] = 0

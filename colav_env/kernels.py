@@ -1,0 +1,506 @@
+"""Compiled (numba) kernels of the batched core.
+
+The core runs a whole policy step — every physics substep of every scene: sensing, the
+controller (default damped objective or the paper's law), exact ZOH integration, delay
+history, then rewards, terminations, infos and observations — in one call of
+:func:`step_kernel`, parallel over scenes. Built-in sensing models (``Exact``, ``Delay``,
+``UniformNoise``, ``Bias``, ``TangentAdversary``, and ``Sum``/``Scaled`` of them) and
+built-in controllers are compiled into flat parameter arrays by :func:`compile_sensing`;
+any other model or controller makes the core take its NumPy path (``BatchedCore._step_numpy``),
+which calls the Python protocol — same arithmetic, same random stream (tested equal).
+
+Randomness: each scene owns a xoshiro256** state (4 × uint64), seeded from
+``numpy.random.SeedSequence(seed)``; :func:`draw_uniforms` and the kernels draw from it in
+the same order, so both paths consume identical numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from colav_env import sensing as S
+
+__all__ = [
+    "NotCompilable",
+    "compile_sensing",
+    "seed_states",
+    "draw_uniforms",
+    "reset_random_kernel",
+    "measure_kernel",
+    "step_kernel",
+    "INFO_COLUMNS",
+    "T_DELAY",
+    "T_NOISE",
+    "T_BIAS",
+    "T_TANGENT",
+    "T_FAR",
+]
+
+_jit = nb.njit(cache=True, fastmath=False, nogil=True)
+
+INFO_COLUMNS = (
+    "distance",
+    "min_distance",
+    "measured_distance",
+    "collision",
+    "cost",
+    "detected",
+    "at_goal",
+    "success",
+    "shield_active",
+    "avoidance",
+    "in_conflict",
+)
+T_DELAY, T_NOISE, T_BIAS, T_TANGENT, T_FAR = 0, 1, 2, 3, 4
+MAX_TERMS = 8
+
+
+# ---------------------------------------------------------------------- RNG
+def seed_states(seeds) -> np.ndarray:
+    """(B, 4) uint64 xoshiro256** states, scene b from ``SeedSequence(seeds[b])``."""
+    out = np.empty((len(seeds), 4), dtype=np.uint64)
+    for b, s in enumerate(seeds):
+        st = np.random.SeedSequence(s).generate_state(4, dtype=np.uint64)
+        if not st.any():  # the all-zero state is the one xoshiro cannot leave
+            st[0] = 1
+        out[b] = st
+    return out
+
+
+@_jit
+def _rotl(x, k):
+    return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
+
+
+@_jit
+def _next_uniform(state, b):
+    """xoshiro256** step of scene b's state; returns a float64 in [0, 1)."""
+    s0, s1, s2, s3 = state[b, 0], state[b, 1], state[b, 2], state[b, 3]
+    result = _rotl(s1 * np.uint64(5), 7) * np.uint64(9)
+    t = s1 << np.uint64(17)
+    s2 ^= s0
+    s3 ^= s1
+    s1 ^= s2
+    s0 ^= s3
+    s2 ^= t
+    s3 = _rotl(s3, 45)
+    state[b, 0], state[b, 1], state[b, 2], state[b, 3] = s0, s1, s2, s3
+    return float(result >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@_jit
+def _draw_uniforms(state, scenes, rows, K, out):
+    for col in range(scenes.shape[0]):
+        b = scenes[col]
+        for r in range(rows):
+            for k in range(K):
+                out[r, col, k] = _next_uniform(state, b)
+
+
+def draw_uniforms(state: np.ndarray, scenes: np.ndarray, rows: int, K: int) -> np.ndarray:
+    """(rows, len(scenes), K) U[0,1) draws, each scene from its own stream, row-major."""
+    out = np.empty((rows, len(scenes), K))
+    if K:
+        _draw_uniforms(state, np.asarray(scenes, dtype=np.int64), rows, K, out)
+    return out
+
+
+# ---------------------------------------------------------------------- sensing programs
+class NotCompilable(TypeError):
+    """A sensing model or controller the kernels do not know (the NumPy path runs it)."""
+
+
+def compile_sensing(model, n: int, h: float, coef: float = 1.0) -> list[tuple]:
+    """Flatten a built-in sensing model into terms ``(type, coef, k, rho, bias, radius,
+    side)``; raises :class:`NotCompilable` for anything else."""
+    if isinstance(model, S.Exact):
+        return []
+    if isinstance(model, S.Delay):
+        return [(T_DELAY, coef, model.history_substeps(h), 0.0, None, 0.0, 0)]
+    if isinstance(model, S.UniformNoise):
+        return [(T_NOISE, coef, 0, model.rho, None, 0.0, 0)]
+    if isinstance(model, S.Bias):
+        model.n_uniform(n)  # checks the dimension
+        return [(T_BIAS, coef, 0, 0.0, np.asarray(model.offset, float), 0.0, 0)]
+    if isinstance(model, S.TangentAdversary):
+        kind = T_TANGENT if model.mode == "tangent" else T_FAR
+        return [(kind, coef, 0, 0.0, None, model.radius, model.side)]
+    if isinstance(model, S.Sum):
+        return [t for m in model.models for t in compile_sensing(m, n, h, coef)]
+    if isinstance(model, S.Scaled):
+        return compile_sensing(model.model, n, h, coef * model.factor)
+    raise NotCompilable(f"{type(model).__name__} is not a built-in sensing model")
+
+
+def pack_terms(programs: list[list[tuple]], n: int):
+    """Arrays of the two agents' terms: types (2, T) int64 (-1 = none), coef (2, T),
+    kdelay (2, T) int64, fparam (2, T, n + 2) = [rho or radius, side, bias...]."""
+    T = max(1, max(len(p) for p in programs))
+    if T > MAX_TERMS:
+        raise NotCompilable(f"more than {MAX_TERMS} sensing terms")
+    types = np.full((2, T), -1, dtype=np.int64)
+    coef = np.zeros((2, T))
+    kdel = np.zeros((2, T), dtype=np.int64)
+    fpar = np.zeros((2, T, n + 2))
+    for i, prog in enumerate(programs):
+        for j, (kind, c, k, rho, bias, radius, side) in enumerate(prog):
+            types[i, j] = kind
+            coef[i, j] = c
+            kdel[i, j] = k
+            fpar[i, j, 0] = rho if kind == T_NOISE else radius
+            fpar[i, j, 1] = side
+            if bias is not None:
+                fpar[i, j, 2:] = bias
+    return types, coef, kdel, fpar
+
+
+@_jit
+def _norm(x, n):
+    """‖x‖ as m‖x/m‖ (m = max|x_k|), as the NumPy path's scaled norms."""
+    m = 0.0
+    for k in range(n):
+        a = abs(x[k])
+        if a > m:
+            m = a
+    if m == 0.0:
+        return 0.0
+    acc = 0.0
+    for k in range(n):
+        y = x[k] / m
+        acc += y * y
+    return m * math.sqrt(acc)
+
+
+@_jit
+def _pnorm(x, n):
+    """Plain ‖x‖ = sqrt(Σ x_k²), as ``np.linalg.norm`` on the NumPy path."""
+    acc = 0.0
+    for k in range(n):
+        acc += x[k] * x[k]
+    return math.sqrt(acc)
+
+
+@_jit
+def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp):
+    """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state."""
+    j = 1 - i
+    for k in range(n):
+        d[k] = 0.0
+    for t in range(types.shape[1]):
+        kind = types[i, t]
+        if kind < 0:
+            break
+        c = coef[i, t]
+        if kind == T_DELAY:
+            slot = (ptr - kdel[i, t]) % H
+            for k in range(n):
+                d[k] += c * (hist[slot, b, j, k] - q[b, j, k])
+        elif kind == T_NOISE:
+            rho = fpar[i, t, 0]
+            m = 2 * ((n + 1) // 2)
+            for p in range(m // 2):
+                u1 = 1.0 - _next_uniform(state, b)
+                u2 = _next_uniform(state, b)
+                rad = math.sqrt(-2.0 * math.log(u1))
+                tmp[2 * p] = rad * math.cos(2 * math.pi * u2)
+                if 2 * p + 1 < n:
+                    tmp[2 * p + 1] = rad * math.sin(2 * math.pi * u2)
+            ur = _next_uniform(state, b)
+            nrm = _pnorm(tmp, n)
+            radius = ur ** (1.0 / n)
+            for k in range(n):
+                if nrm > 0:
+                    dirk = tmp[k] / nrm
+                else:
+                    dirk = 1.0 if k == 0 else 0.0
+                d[k] += c * rho * (dirk * radius)
+        elif kind == T_BIAS:
+            for k in range(n):
+                d[k] += c * fpar[i, t, 2 + k]
+        else:  # tangent / far adversary
+            delta = fpar[i, t, 0]
+            for k in range(n):
+                tmp[k] = q[b, i, k] - q[b, j, k]
+            dist = _pnorm(tmp, n)
+            for k in range(n):
+                tmp[k] = tmp[k] / dist if dist > 0 else (1.0 if k == 0 else 0.0)
+            if kind == T_FAR:
+                for k in range(n):
+                    d[k] += c * (-delta * tmp[k])
+            elif dist > delta:
+                ratio = delta / dist
+                side = fpar[i, t, 1]
+                if n == 2:
+                    p0, p1 = -tmp[1] * side, tmp[0] * side
+                    perp = math.sqrt(min(max(1.0 - ratio * ratio, 0.0), 1.0))
+                    d[0] += c * (delta * ratio * tmp[0] + delta * perp * p0)
+                    d[1] += c * (delta * ratio * tmp[1] + delta * perp * p1)
+                else:
+                    # Gram-Schmidt of the first axis (the second if e is along the first)
+                    first = abs(tmp[0]) <= 0.9
+                    dot = tmp[0] if first else tmp[1]
+                    pn = 0.0
+                    for k in range(n):
+                        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
+                        pk = ak - dot * tmp[k]
+                        pn += pk * pk
+                    pn = math.sqrt(pn)
+                    perp = math.sqrt(min(max(1.0 - ratio * ratio, 0.0), 1.0))
+                    for k in range(n):
+                        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
+                        pk = (ak - dot * tmp[k]) / pn * side
+                        d[k] += c * (delta * ratio * tmp[k] + delta * perp * pk)
+            else:
+                for k in range(n):
+                    d[k] += c * (delta * tmp[k])
+
+
+@_jit
+def _measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
+                   d, tmp):  # fmt: skip
+    for i in range(2):
+        _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp)
+        for k in range(n):
+            q_meas[b, i, k] = q[b, 1 - i, k] + d[k]
+        err_norm[b, i] = _pnorm(d, n)
+
+
+@_jit
+def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_meas, err_norm):
+    """Fresh measurements (both agents) for the listed scenes."""
+    H, n = hist.shape[0], q.shape[2]
+    d = np.empty(n)
+    tmp = np.empty(n + 2)
+    for col in range(scenes.shape[0]):
+        _measure_scene(scenes[col], q, v, hist, ptr, H, n, types, coef, kdel, fpar, state,
+                       q_meas, err_norm, d, tmp)  # fmt: skip
+
+
+# ---------------------------------------------------------------------- scenario
+@_jit
+def _normal_pair(state, b):
+    u1 = 1.0 - _next_uniform(state, b)
+    u2 = _next_uniform(state, b)
+    rad = math.sqrt(-2.0 * math.log(u1))
+    return rad * math.cos(2 * math.pi * u2), rad * math.sin(2 * math.pi * u2)
+
+
+@_jit
+def reset_random_kernel(scenes, state, L, clearance, q, goal, attempts):
+    """Random crossing scenario for each listed scene; returns the first scene that failed
+    to find a valid draw within ``attempts`` candidates, or -1.
+
+    Each agent's path is a line through a crossing point c uniform in [-L/2, L/2]^n, in a
+    uniform random direction; start and goal lie 0.4–0.9 L before and after c. A candidate
+    is accepted when starts and goals lie in [-L, L]^n and are more than ``clearance``
+    apart.
+    """
+    n = q.shape[2]
+    c = np.empty(n)
+    dirs = np.empty((2, n))
+    st = np.empty((2, n))
+    gl = np.empty((2, n))
+    for col in range(scenes.shape[0]):
+        b = scenes[col]
+        ok = False
+        for _ in range(attempts):
+            for k in range(n):
+                c[k] = -L / 2 + L * _next_uniform(state, b)
+            for a in range(2):
+                k = 0
+                while k < n:
+                    z0, z1 = _normal_pair(state, b)
+                    dirs[a, k] = z0
+                    if k + 1 < n:
+                        dirs[a, k + 1] = z1
+                    k += 2
+                nrm = max(_pnorm(dirs[a], n), 1e-12)
+                s = (0.4 + 0.5 * _next_uniform(state, b)) * L
+                g = (0.4 + 0.5 * _next_uniform(state, b)) * L
+                for k in range(n):
+                    u = dirs[a, k] / nrm
+                    st[a, k] = c[k] - s * u
+                    gl[a, k] = c[k] + g * u
+            inside = True
+            for a in range(2):
+                for k in range(n):
+                    if abs(st[a, k]) > L or abs(gl[a, k]) > L:
+                        inside = False
+            if not inside:
+                continue
+            ds = 0.0
+            dg = 0.0
+            for k in range(n):
+                ds += (st[0, k] - st[1, k]) ** 2
+                dg += (gl[0, k] - gl[1, k]) ** 2
+            if math.sqrt(ds) > clearance and math.sqrt(dg) > clearance:
+                ok = True
+                break
+        if not ok:
+            return b
+        for a in range(2):
+            for k in range(n):
+                q[b, a, k] = st[a, k]
+                goal[b, a, k] = gl[a, k]
+    return -1
+
+
+# ---------------------------------------------------------------------- the policy step
+@_jit
+def _law(x, n, mu_bar, r, h, R, ka, out):
+    """u^a of eq. (5) into out (n,); returns ‖u^a‖/μ̄ (the shields.law arithmetic)."""
+    m = 0.0
+    for k in range(n):
+        m = max(m, abs(x[k]))
+    msafe = m if m > 0 else 1.0
+    t = 0.0
+    for k in range(n):
+        y = x[k] / msafe
+        t += y * y
+    t = math.sqrt(t)
+    s = m * t
+    if s < h:
+        if t > 0:
+            for k in range(n):
+                out[k] = mu_bar * ((x[k] / msafe) / t)
+        else:
+            for k in range(n):
+                out[k] = mu_bar if k == 0 else 0.0
+        return 1.0
+    sc = min(max(s, h), R)
+    s2c = sc * sc
+    den = s2c - r * r
+    gain = ka * (R * R - s2c) / den**3
+    for k in range(n):
+        out[k] = gain * x[k]
+    return min(_pnorm(out, n) / mu_bar, 1.0)
+
+
+def _step_impl(
+    q, v, goal, hist, ptr, q_meas, err_norm, t, min_dist, state, actions,
+    mu_bar, k_gain, Rdet, types, coef, kdel, fpar,
+    shield_mode, shielded, r_law, h_law, ka,
+    S, hsub, r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
+    obs, reward, terminated, truncated, info,
+):  # fmt: skip
+    """One policy step of every scene (see the module docstring); writes the outputs."""
+    B, n = q.shape[0], q.shape[2]
+    H = hist.shape[0]
+    for b in nb.prange(B):
+        d = np.empty(n)
+        tmp = np.empty(n + 2)
+        rel = np.empty(n)
+        ua = np.empty(n)
+        uo = np.empty((2, n))
+        u = np.empty((2, n))
+        frac = np.zeros(2)
+        active = np.zeros(2)
+        avoid = np.zeros(2)
+        conflict = np.zeros(2)
+        g_before = np.zeros(2)
+        for i in range(2):
+            an = max(1.0, _norm(actions[b, i], n))
+            for k in range(n):
+                uo[i, k] = mu_bar[i] * actions[b, i, k] / an
+                rel[k] = goal[b, i, k] - q[b, i, k]
+            g_before[i] = _pnorm(rel, n)
+        step_min = np.inf
+        for sub in range(S):
+            for k in range(n):
+                rel[k] = q[b, 0, k] - q[b, 1, k]
+            dist = _pnorm(rel, n)
+            for i in range(2):
+                detected = dist <= Rdet[i]
+                frac[i] = 0.0
+                for k in range(n):
+                    ua[k] = 0.0
+                if shield_mode == 1 and shielded[i] and detected:
+                    for k in range(n):
+                        tmp[k] = q[b, i, k] - q_meas[b, i, k]
+                    frac[i] = _law(tmp, n, mu_bar[i], r_law, h_law[i], Rdet[i], ka[i], ua)
+                    if _pnorm(tmp, n) < h_law[i]:
+                        conflict[i] = 1.0
+                factor = max(1.0 - frac[i], 0.0)
+                for k in range(n):
+                    u[i, k] = factor * uo[i, k] + ua[k] - k_gain[i] * v[b, i, k]
+            for i in range(2):
+                for k in range(n):
+                    q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
+                    v[b, i, k] += u[i, k] * hsub
+            slot = (ptr + sub + 1) % H
+            for i in range(2):
+                for k in range(n):
+                    hist[slot, b, i, k] = q[b, i, k]
+            _measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, state, q_meas,
+                           err_norm, d, tmp)  # fmt: skip
+            for k in range(n):
+                rel[k] = q[b, 0, k] - q[b, 1, k]
+            dist = _pnorm(rel, n)
+            step_min = min(step_min, dist)
+            for i in range(2):
+                if frac[i] > 0:
+                    active[i] += 1.0
+                avoid[i] = max(avoid[i], min(frac[i], 1.0))
+        t[b] += 1
+        min_dist[b] = min(min_dist[b], step_min)
+        both = True
+        at_goal = np.zeros(2)
+        g_after = np.zeros(2)
+        for i in range(2):
+            for k in range(n):
+                rel[k] = goal[b, i, k] - q[b, i, k]
+            g_after[i] = _pnorm(rel, n)
+            sp = _pnorm(v[b, i], n)
+            at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
+            both = both and at_goal[i] == 1.0
+        collision = step_min <= r_star
+        term = (both and term_on_success) or collision
+        terminated[b] = term
+        truncated[b] = (t[b] >= max_cycles) and not term
+        for k in range(n):
+            rel[k] = q[b, 0, k] - q[b, 1, k]
+        dist_end = _pnorm(rel, n)
+        for i in range(2):
+            asq = 0.0
+            for k in range(n):
+                asq += actions[b, i, k] * actions[b, i, k]
+            reward[b, i] = (
+                w[0] * (g_before[i] - g_after[i])
+                + w[1] * (1.0 if both else 0.0)
+                - w[2] * (1.0 if collision else 0.0)
+                - w[3] * asq
+                - w[4]
+            )
+            for k in range(n):
+                tmp[k] = q[b, i, k] - q_meas[b, i, k]
+            info[b, i, 0] = dist_end
+            info[b, i, 1] = min_dist[b]
+            info[b, i, 2] = _pnorm(tmp, n)
+            info[b, i, 3] = 1.0 if collision else 0.0
+            info[b, i, 4] = 1.0 if step_min <= r_cost else 0.0
+            info[b, i, 5] = 1.0 if dist_end <= Rdet[i] else 0.0
+            info[b, i, 6] = at_goal[i]
+            info[b, i, 7] = 1.0 if both else 0.0
+            info[b, i, 8] = active[i] / S
+            info[b, i, 9] = avoid[i]
+            info[b, i, 10] = conflict[i]
+            det = dist_end <= Rdet[i]
+            for k in range(n):
+                obs[b, i, k] = goal[b, i, k] - q[b, i, k]
+                obs[b, i, n + k] = v[b, i, k]
+                obs[b, i, 2 * n + k] = (q_meas[b, i, k] - q[b, i, k]) if det else 0.0
+            obs[b, i, 3 * n] = 1.0 if det else 0.0
+            obs[b, i, 3 * n + 1] = 1.0 if i == 0 else 0.0
+            obs[b, i, 3 * n + 2] = 1.0 if i == 1 else 0.0
+
+
+step_kernel_serial = nb.njit(cache=True, nogil=True)(_step_impl)
+step_kernel_parallel = nb.njit(cache=True, nogil=True, parallel=True)(_step_impl)
+
+
+def step_kernel(*args, parallel: bool) -> None:
+    """Run :func:`_step_impl` serially (small batches) or over numba's thread pool."""
+    (step_kernel_parallel if parallel else step_kernel_serial)(*args)
