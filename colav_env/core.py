@@ -126,7 +126,7 @@ class BatchedCore:
         self.q = np.zeros((B, N_AGENTS, n))
         self.v = np.zeros((B, N_AGENTS, n))
         self.goal = np.zeros((B, N_AGENTS, n))
-        self.hist = np.zeros((self.H, B, N_AGENTS, n))
+        self.hist = np.zeros((B, self.H, N_AGENTS, n))  # scene-major: contiguous per scene
         self.ptr = 0
         self.q_meas = np.zeros((B, N_AGENTS, n))  # agent i's measurement of agent j's position
         self.err_norm = np.zeros((B, N_AGENTS))  # ‖d_i‖ of the latest measurement
@@ -146,6 +146,8 @@ class BatchedCore:
         self._out_term = np.zeros(B, dtype=np.bool_)
         self._out_trunc = np.zeros(B, dtype=np.bool_)
         self._out_info = np.zeros((B, N_AGENTS, len(K.INFO_COLUMNS)))
+        self._sc_vec = np.zeros((B, 8, n + 2))
+        self._sc_agent = np.zeros((B, 8, N_AGENTS))
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
 
@@ -168,7 +170,7 @@ class BatchedCore:
                 v_self=v[:, i],
                 q_other=q[:, j],
                 v_other=v[:, j],
-                past_other=lambda k, j=j: self.hist[(hist_ptr - k) % self.H][idx][:, j],
+                past_other=lambda k, j=j: self.hist[idx, (hist_ptr - k) % self.H, j],
                 uniform=uniforms[:, off : off + k_u],
                 h=self.h,
             )
@@ -270,7 +272,7 @@ class BatchedCore:
                     q0, v0, "reset options" if fixed else f"scenario {self.config.scenario!r}"
                 )
             self.q[b], self.v[b], self.goal[b] = q0, v0, g0
-            self.hist[:, b] = q0  # at rest at the start before t = 0
+            self.hist[b] = q0  # at rest at the start before t = 0
             self.t[b] = 0
             self.min_dist[b] = np.linalg.norm(q0[0] - q0[1])
         if self._terms is not None and self.use_kernels:
@@ -327,7 +329,7 @@ class BatchedCore:
             self.substeps, self.h, self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
             cfg.terminate_on_success, cfg.max_cycles, self._w,
             self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
-            parallel=self.B >= 64,
+            self._sc_vec, self._sc_agent, parallel=self.B >= 64,
         )  # fmt: skip
         self.ptr = (self.ptr + self.substeps) % self.H
         info = {k: self._out_info[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
@@ -353,7 +355,7 @@ class BatchedCore:
             u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
             zoh_step(self.q, self.v, u, h)
             self.ptr = (self.ptr + 1) % self.H
-            self.hist[self.ptr] = self.q
+            self.hist[:, self.ptr] = self.q
             self._measure(slice(None), U[s])
             dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
             detected = dist[:, None] <= self.R[None, :]

@@ -197,7 +197,7 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
         if kind == T_DELAY:
             slot = (ptr - kdel[i, t]) % H
             for k in range(n):
-                d[k] += c * (hist[slot, b, j, k] - q[b, j, k])
+                d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
         elif kind == T_NOISE:
             rho = fpar[i, t, 0]
             m = 2 * ((n + 1) // 2)
@@ -210,7 +210,7 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
                     tmp[2 * p + 1] = rad * math.sin(2 * math.pi * u2)
             ur = _next_uniform(state, b)
             nrm = _pnorm(tmp, n)
-            radius = ur ** (1.0 / n)
+            radius = math.sqrt(ur) if n == 2 else ur ** (1.0 / n)  # NumPy's u ** 0.5 is sqrt
             for k in range(n):
                 if nrm > 0:
                     dirk = tmp[k] / nrm
@@ -271,7 +271,7 @@ def _measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_m
 @_jit
 def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_meas, err_norm):
     """Fresh measurements (both agents) for the listed scenes."""
-    H, n = hist.shape[0], q.shape[2]
+    H, n = hist.shape[1], q.shape[2]
     d = np.empty(n)
     tmp = np.empty(n + 2)
     for col in range(scenes.shape[0]):
@@ -384,23 +384,33 @@ def _step_impl(
     mu_bar, k_gain, Rdet, types, coef, kdel, fpar,
     shield_mode, shielded, r_law, h_law, ka,
     S, hsub, r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
-    obs, reward, terminated, truncated, info,
+    obs, reward, terminated, truncated, info, sc_vec, sc_agent,
 ):  # fmt: skip
-    """One policy step of every scene (see the module docstring); writes the outputs."""
+    """One policy step of every scene (see the module docstring); writes the outputs.
+
+    ``sc_vec`` (B, 8, n + 2) and ``sc_agent`` (B, 8, 2) are scratch space, so the loop
+    allocates nothing.
+    """
     B, n = q.shape[0], q.shape[2]
-    H = hist.shape[0]
+    H = hist.shape[1]
     for b in nb.prange(B):
-        d = np.empty(n)
-        tmp = np.empty(n + 2)
-        rel = np.empty(n)
-        ua = np.empty(n)
-        uo = np.empty((2, n))
-        u = np.empty((2, n))
-        frac = np.zeros(2)
-        active = np.zeros(2)
-        avoid = np.zeros(2)
-        conflict = np.zeros(2)
-        g_before = np.zeros(2)
+        d = sc_vec[b, 0]
+        tmp = sc_vec[b, 1]
+        rel = sc_vec[b, 2]
+        ua = sc_vec[b, 3]
+        uo = sc_vec[b, 4:6]
+        u = sc_vec[b, 6:8]
+        frac = sc_agent[b, 0]
+        active = sc_agent[b, 1]
+        avoid = sc_agent[b, 2]
+        conflict = sc_agent[b, 3]
+        g_before = sc_agent[b, 4]
+        at_goal = sc_agent[b, 5]
+        g_after = sc_agent[b, 6]
+        for i in range(2):
+            active[i] = 0.0
+            avoid[i] = 0.0
+            conflict[i] = 0.0
         for i in range(2):
             an = max(1.0, _norm(actions[b, i], n))
             for k in range(n):
@@ -433,7 +443,7 @@ def _step_impl(
             slot = (ptr + sub + 1) % H
             for i in range(2):
                 for k in range(n):
-                    hist[slot, b, i, k] = q[b, i, k]
+                    hist[b, slot, i, k] = q[b, i, k]
             _measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, state, q_meas,
                            err_norm, d, tmp)  # fmt: skip
             for k in range(n):
@@ -447,8 +457,6 @@ def _step_impl(
         t[b] += 1
         min_dist[b] = min(min_dist[b], step_min)
         both = True
-        at_goal = np.zeros(2)
-        g_after = np.zeros(2)
         for i in range(2):
             for k in range(n):
                 rel[k] = goal[b, i, k] - q[b, i, k]

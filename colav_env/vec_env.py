@@ -14,6 +14,7 @@ bootstraps it), and the scene restarts from its own Generator.
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,47 @@ from colav_env.config import EnvConfig, make_config
 from colav_env.core import N_AGENTS, BatchedCore
 from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS
 
-__all__ = ["ColavVecEnv", "make_vec_env", "MarkTruncations"]
+__all__ = ["ColavVecEnv", "make_vec_env", "MarkTruncations", "SlotInfo"]
+
+
+class SlotInfo(MutableMapping):
+    """One slot's info dict, read lazily from the step's info arrays.
+
+    Behaves as the PettingZoo env's per-agent info dict (the same keys, float values) plus
+    whatever is set on it (``terminal_observation``, ``TimeLimit.truncated``, ...), without
+    building ``num_envs`` dicts of floats every step. ``copy()`` returns a plain dict.
+    """
+
+    __slots__ = ("_arrays", "_slot", "_extra")
+
+    def __init__(self, arrays: dict[str, np.ndarray], slot: int) -> None:
+        self._arrays = arrays
+        self._slot = slot
+        self._extra: dict[str, Any] = {}
+
+    def __getitem__(self, key: str) -> Any:
+        if key in self._extra:
+            return self._extra[key]
+        return float(self._arrays[key][self._slot])
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        self._extra[key] = value
+
+    def __delitem__(self, key: str) -> None:
+        del self._extra[key]
+
+    def __iter__(self):
+        yield from self._arrays
+        yield from (k for k in self._extra if k not in self._arrays)
+
+    def __len__(self) -> int:
+        return len(self._arrays) + sum(k not in self._arrays for k in self._extra)
+
+    def copy(self) -> dict[str, Any]:
+        return dict(self)
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
 
 
 class ColavVecEnv(VecEnv):
@@ -133,9 +174,9 @@ class ColavVecEnv(VecEnv):
                 obs[N_AGENTS * b : N_AGENTS * (b + 1)] = fresh[b]
         return obs, rewards, dones, infos
 
-    def _infos(self, info: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    def _infos(self, info: dict[str, np.ndarray]) -> list[SlotInfo]:
         flat = {k: info[k].reshape(-1) for k in self.info_keys}
-        return [{k: float(flat[k][s]) for k in self.info_keys} for s in range(self.num_envs)]
+        return [SlotInfo(flat, s) for s in range(self.num_envs)]
 
     def close(self) -> None:
         pass

@@ -1,0 +1,115 @@
+"""The compiled core against the NumPy path: same random stream, same trajectories."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from colav_env import colav_v0, make_vec_env
+from colav_env import sensing as S
+from colav_env.kernels import NotCompilable, compile_sensing, draw_uniforms, seed_states
+from shields import AvoidanceShield
+from train.policies import aggressive_policy
+
+SENSING = {
+    "paper": None,
+    "exact": (S.Exact(), S.Exact()),
+    "adversary": (S.TangentAdversary(1.5), S.TangentAdversary(1.5, mode="far", side=-1)),
+    "scaled-sum": (S.Scaled(S.Sum(S.Delay(0.2), S.UniformNoise(0.3)), 0.9), S.Bias((0.1, 0.2))),
+}
+
+
+def trace(shield: bool, use_kernels: bool, sensing, n_dof: int = 2, steps: int = 250):
+    kw = {"n_dof": n_dof, "max_cycles": 120}
+    if sensing is not None:
+        kw["sensing"] = sensing
+    env = colav_v0.parallel_env(**kw)
+    if shield:
+        env = AvoidanceShield(env)
+    env.unwrapped.core.use_kernels = use_kernels
+    obs, _ = env.reset(seed=4)
+    rows = []
+    for _ in range(steps):
+        if not env.agents:
+            obs, _ = env.reset()
+        obs, rew, *_, info = env.step({a: aggressive_policy(obs[a]) for a in env.agents})
+        rows.append(
+            np.concatenate(
+                [env.state(), list(rew.values())]
+                + [[info[a][k] for k in sorted(info[a])] for a in info]
+                + [obs[a] for a in obs]
+            )
+        )
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("name", list(SENSING))
+@pytest.mark.parametrize("shield", [False, True])
+def test_compiled_core_matches_the_numpy_path(name, shield):
+    """Stated tolerance 1e-9: the kernels use libm's cos/sin/log and scalar sums where NumPy
+    uses its own vectorised transcendental functions and BLAS-free reductions, so results may
+    differ in the last bits; the unshielded exact case has identical arithmetic and must be
+    bit-identical."""
+    fast = trace(shield, True, SENSING[name])
+    slow = trace(shield, False, SENSING[name])
+    assert fast.shape == slow.shape
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
+    if name == "exact" and not shield:
+        assert fast.tobytes() == slow.tobytes()
+
+
+def test_compiled_core_matches_in_three_dof():
+    np.testing.assert_allclose(
+        trace(True, True, None, n_dof=3, steps=150),
+        trace(True, False, None, n_dof=3, steps=150),
+        rtol=0,
+        atol=1e-9,
+    )
+
+
+def test_user_models_take_the_numpy_path():
+    class Quantized:
+        def bound(self, eta_other):
+            return 0.05 * np.sqrt(2)
+
+        def history_substeps(self, h):
+            return 0
+
+        def n_uniform(self, n):
+            return 0
+
+        def error(self, ctx):
+            return np.round(ctx.q_other / 0.1) * 0.1 - ctx.q_other
+
+    with pytest.raises(NotCompilable):
+        compile_sensing(Quantized(), 2, 0.005)
+    env = AvoidanceShield(colav_v0.parallel_env(sensing=(Quantized(), S.Exact())))
+    assert env.unwrapped.core._terms is None
+    env.reset(seed=0)
+    env.step({a: np.ones(2) for a in env.agents})
+    q_meas = env.unwrapped.core.q_meas[0, 0]
+    np.testing.assert_allclose(q_meas, np.round(q_meas / 0.1) * 0.1, atol=1e-12)
+
+
+def test_streams_are_per_scene_and_reproducible():
+    st = seed_states([1, 2, 1])
+    u = draw_uniforms(st, np.arange(3), 4, 5)
+    assert u.shape == (4, 3, 5) and (0 <= u).all() and (u < 1).all()
+    np.testing.assert_array_equal(u[:, 0], u[:, 2])  # same seed, same numbers
+    assert not np.array_equal(u[:, 0], u[:, 1])
+    big = draw_uniforms(seed_states([0]), np.arange(1), 200_000, 1).ravel()
+    assert abs(big.mean() - 0.5) < 0.003 and abs(big.var() - 1 / 12) < 0.002
+
+
+def test_large_batches_run_parallel_and_equal_small_ones():
+    # scene 70 of a 100-scene VecEnv (parallel kernel) equals a 1-scene core seeded alike
+    big = make_vec_env(100, shield=True, seed=0)
+    one = make_vec_env(1, shield=True, seed=70)
+    big.reset()
+    one.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        a = rng.uniform(-1, 1, (200, 2)).astype(np.float32)
+        ob, *_ = big.step(a)
+        o1, *_ = one.step(a[140:142])
+        assert ob[140:142].tobytes() == o1.tobytes()
