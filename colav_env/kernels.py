@@ -40,6 +40,7 @@ __all__ = [
 ]
 
 _jit = nb.njit(cache=True, fastmath=False, nogil=True)
+_inline = nb.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 INFO_COLUMNS = (
     "distance",
@@ -70,12 +71,12 @@ def seed_states(seeds) -> np.ndarray:
     return out
 
 
-@_jit
+@_inline
 def _rotl(x, k):
     return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
 
 
-@_jit
+@_inline
 def _next_uniform(state, b):
     """xoshiro256** step of scene b's state; returns a float64 in [0, 1)."""
     s0, s1, s2, s3 = state[b, 0], state[b, 1], state[b, 2], state[b, 3]
@@ -157,7 +158,7 @@ def pack_terms(programs: list[list[tuple]], n: int):
     return types, coef, kdel, fpar
 
 
-@_jit
+@_inline
 def _norm(x, n):
     """‖x‖ as m‖x/m‖ (m = max|x_k|), as the NumPy path's scaled norms."""
     m = 0.0
@@ -174,7 +175,7 @@ def _norm(x, n):
     return m * math.sqrt(acc)
 
 
-@_jit
+@_inline
 def _pnorm(x, n):
     """Plain ‖x‖ = sqrt(Σ x_k²), as ``np.linalg.norm`` on the NumPy path."""
     acc = 0.0
@@ -183,7 +184,7 @@ def _pnorm(x, n):
     return math.sqrt(acc)
 
 
-@_jit
+@_inline
 def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp):
     """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state."""
     j = 1 - i
@@ -198,6 +199,11 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
             slot = (ptr - kdel[i, t]) % H
             for k in range(n):
                 d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
+        elif kind == T_NOISE and n == 2:  # polar: angle 2πU, radius ρ√U (uniform in the disc)
+            ang = 2 * math.pi * _next_uniform(state, b)
+            rad = fpar[i, t, 0] * math.sqrt(_next_uniform(state, b))
+            d[0] += c * (rad * math.cos(ang))
+            d[1] += c * (rad * math.sin(ang))
         elif kind == T_NOISE:
             rho = fpar[i, t, 0]
             m = 2 * ((n + 1) // 2)
@@ -210,7 +216,7 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
                     tmp[2 * p + 1] = rad * math.sin(2 * math.pi * u2)
             ur = _next_uniform(state, b)
             nrm = _pnorm(tmp, n)
-            radius = math.sqrt(ur) if n == 2 else ur ** (1.0 / n)  # NumPy's u ** 0.5 is sqrt
+            radius = ur ** (1.0 / n)
             for k in range(n):
                 if nrm > 0:
                     dirk = tmp[k] / nrm
@@ -258,14 +264,22 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
                     d[k] += c * (delta * tmp[k])
 
 
-@_jit
+@_inline
 def _measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
                    d, tmp):  # fmt: skip
     for i in range(2):
         _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp)
         for k in range(n):
             q_meas[b, i, k] = q[b, 1 - i, k] + d[k]
-        err_norm[b, i] = _pnorm(d, n)
+
+
+@_inline
+def _err_norms(b, q, q_meas, err_norm, n, tmp):
+    """‖d_i‖ = ‖q̂_j − q_j‖ of the latest measurements of scene b."""
+    for i in range(2):
+        for k in range(n):
+            tmp[k] = q_meas[b, i, k] - q[b, 1 - i, k]
+        err_norm[b, i] = _pnorm(tmp, n)
 
 
 @_jit
@@ -277,6 +291,7 @@ def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_me
     for col in range(scenes.shape[0]):
         _measure_scene(scenes[col], q, v, hist, ptr, H, n, types, coef, kdel, fpar, state,
                        q_meas, err_norm, d, tmp)  # fmt: skip
+        _err_norms(scenes[col], q, q_meas, err_norm, n, tmp)
 
 
 # ---------------------------------------------------------------------- scenario
@@ -349,7 +364,7 @@ def reset_random_kernel(scenes, state, L, clearance, q, goal, attempts):
 
 
 # ---------------------------------------------------------------------- the policy step
-@_jit
+@_inline
 def _law(x, n, mu_bar, r, h, R, ka, out):
     """u^a of eq. (5) into out (n,); returns ‖u^a‖/μ̄ (the shields.law arithmetic)."""
     m = 0.0
@@ -418,10 +433,10 @@ def _step_impl(
                 rel[k] = goal[b, i, k] - q[b, i, k]
             g_before[i] = _pnorm(rel, n)
         step_min = np.inf
+        for k in range(n):
+            rel[k] = q[b, 0, k] - q[b, 1, k]
+        dist = _pnorm(rel, n)  # at the start of each substep: the previous substep's end
         for sub in range(S):
-            for k in range(n):
-                rel[k] = q[b, 0, k] - q[b, 1, k]
-            dist = _pnorm(rel, n)
             for i in range(2):
                 detected = dist <= Rdet[i]
                 frac[i] = 0.0
@@ -454,6 +469,7 @@ def _step_impl(
                 if frac[i] > 0:
                     active[i] += 1.0
                 avoid[i] = max(avoid[i], min(frac[i], 1.0))
+        _err_norms(b, q, q_meas, err_norm, n, tmp)
         t[b] += 1
         min_dist[b] = min(min_dist[b], step_min)
         both = True

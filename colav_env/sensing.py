@@ -211,10 +211,15 @@ class UniformNoise:
         return 0
 
     def n_uniform(self, n: int) -> int:
-        return 2 * ((n + 1) // 2) + 1
+        return 2 if n == 2 else 2 * ((n + 1) // 2) + 1
 
     def error(self, ctx: SensingContext) -> np.ndarray:
-        return self.rho * _unit_ball(ctx.uniform, ctx.q_other.shape[1])
+        n = ctx.q_other.shape[1]
+        if n == 2:  # polar: angle 2πU₁, radius ρ√U₂ is uniform in the open disc
+            ang = 2 * np.pi * ctx.uniform[:, 0]
+            rad = self.rho * np.sqrt(ctx.uniform[:, 1])
+            return np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
+        return self.rho * _unit_ball(ctx.uniform, n)
 
 
 @dataclass(frozen=True)

@@ -142,7 +142,7 @@ def test_scaled_and_sum_bounds():
     assert m.bound(4.0) == pytest.approx(1.5)
     assert Scaled(m, 2.0).bound(4.0) == pytest.approx(3.0)
     assert m.history_substeps(0.005) == 40
-    assert m.n_uniform(2) == 3
+    assert m.n_uniform(2) == 2  # polar sampling in the plane
 
 
 def test_each_scene_has_its_own_stream():

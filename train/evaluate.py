@@ -135,6 +135,7 @@ class EpisodeResults:
     shield_intervention: np.ndarray
     ep_return: np.ndarray
     trajectories: list[np.ndarray]
+    partial: bool = False  # interrupted: only the finished episodes are here
 
 
 def run_episodes(
@@ -150,6 +151,7 @@ def run_episodes(
     record: int = 0,
     r: float | None = None,
     progress: bool = False,
+    allow_partial: bool = False,
 ) -> tuple[EpisodeResults, Any]:
     """Run ``episodes`` episodes, ``n_scenes`` at a time, on the batched core.
 
@@ -163,6 +165,7 @@ def run_episodes(
     :param shielded: which agents apply the shield
     :param record: keep the positions of the first ``record`` episodes
     :param r: Ω radius for violations when unshielded (default: the design's, else config.r)
+    :param allow_partial: on Ctrl-C return the finished episodes (``partial=True``)
     :return: the per-episode results and the design used (or ``None``)
     """
     if episodes < 1:
@@ -197,77 +200,92 @@ def run_episodes(
         )
     }
     trajectories: list[list[np.ndarray]] = [[] for _ in range(min(record, episodes))]
-    scene_ep = np.full(B, -1)
+    scene_ep = np.full(B, -1, dtype=np.int64)
     ret = np.zeros((B, 2))
     active_sum = np.zeros(B)
     nxt = 0
 
-    def start(b: int) -> None:
+    def start(scenes: np.ndarray) -> None:
+        """Begin the next episodes in ``scenes`` (episode e seeded seed + e), all at once."""
         nonlocal nxt
-        core.seed_scene(b, seed + nxt)
-        core.reset_scenes([b])
-        scene_ep[b] = nxt
-        ret[b] = 0
-        active_sum[b] = 0
-        if nxt < len(trajectories):
-            trajectories[nxt].append(core.q[b].copy())
-        nxt += 1
+        eps = nxt + np.arange(len(scenes))
+        for b, e in zip(scenes, eps, strict=True):
+            core.seed_scene(int(b), seed + int(e))
+        core.reset_scenes(scenes)
+        scene_ep[scenes] = eps
+        ret[scenes] = 0
+        active_sum[scenes] = 0
+        for b, e in zip(scenes, eps, strict=True):
+            if e < len(trajectories):
+                trajectories[e].append(core.q[b].copy())
+        nxt += len(scenes)
 
-    for b in range(B):
-        start(b)
+    start(np.arange(B))
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc="episodes", unit="ep", file=sys.stderr)
-    done_count = 0
-    while (scene_ep >= 0).any():
-        acts = np.asarray(policy(core.observations()), dtype=float)
-        acts[scene_ep < 0] = 0.0
-        if not np.isfinite(acts).all():
-            raise ValueError("the policy returned non-finite actions")
-        out = core.step(acts)
-        ret += out.reward
-        active_sum += out.info["shield_active"].mean(axis=1)
-        for b in np.flatnonzero(scene_ep >= 0):
-            e = scene_ep[b]
-            if e < len(trajectories):
-                trajectories[e].append(core.q[b].copy())
-        ended = np.flatnonzero((out.terminated | out.truncated) & (scene_ep >= 0))
-        for b in ended:
-            e = scene_ep[b]
-            length = int(core.t[b])
-            md = float(core.min_dist[b])
+    finished = np.zeros(episodes, dtype=bool)
+    partial = False
+    try:
+        while (scene_ep >= 0).any():
+            live = scene_ep >= 0
+            acts = np.asarray(policy(core.observations()), dtype=float)
+            acts[~live] = 0.0
+            if not np.isfinite(acts).all():
+                raise ValueError("the policy returned non-finite actions")
+            out = core.step(acts)
+            ret += out.reward
+            active_sum += out.info["shield_active"].mean(axis=1)
+            if trajectories:
+                for b in np.flatnonzero(live & (scene_ep < len(trajectories))):
+                    trajectories[scene_ep[b]].append(core.q[b].copy())
+            ended = np.flatnonzero((out.terminated | out.truncated) & live)
+            if not ended.size:
+                continue
+            e = scene_ep[ended]
+            length = core.t[ended].astype(float)
+            md = core.min_dist[ended]
             res["collision"][e] = md <= config.r_star
             res["violation"][e] = md <= r_omega
-            res["success"][e] = out.info["success"][b, 0]
-            res["truncated"][e] = out.truncated[b]
+            res["success"][e] = out.info["success"][ended, 0]
+            res["truncated"][e] = out.truncated[ended]
             res["min_distance"][e] = md
             res["length"][e] = length
-            res["time_to_goal"][e] = length * config.dt if res["success"][e] else np.nan
-            res["shield_intervention"][e] = active_sum[b] / length
-            res["ep_return"][e] = ret[b].mean()
-            done_count += 1
-            if nxt < episodes:
-                start(b)
-            else:
-                scene_ep[b] = -1
-        if bar is not None and ended.size:
-            bar.update(ended.size)
-    if bar is not None:
-        bar.close()
+            res["time_to_goal"][e] = np.where(res["success"][e] > 0, length * config.dt, np.nan)
+            res["shield_intervention"][e] = active_sum[ended] / length
+            res["ep_return"][e] = ret[ended].mean(axis=1)
+            finished[e] = True
+            k = min(len(ended), episodes - nxt)
+            scene_ep[ended[k:]] = -1
+            if k:
+                start(ended[:k])
+            if bar is not None:
+                bar.update(ended.size)
+    except KeyboardInterrupt:
+        if not allow_partial:
+            raise
+        partial = True
+    finally:
+        if bar is not None:
+            bar.close()
+    keep = np.flatnonzero(finished)
+    if not keep.size:
+        raise RuntimeError("interrupted before any episode finished")
     results = EpisodeResults(
-        seed=seed + np.arange(episodes),
-        collision=res["collision"].astype(bool),
-        violation=res["violation"].astype(bool),
-        success=res["success"].astype(bool),
-        truncated=res["truncated"].astype(bool),
-        min_distance=res["min_distance"],
-        length=res["length"].astype(int),
-        time_to_goal=res["time_to_goal"],
-        shield_intervention=res["shield_intervention"],
-        ep_return=res["ep_return"],
+        seed=seed + keep,
+        collision=res["collision"][keep].astype(bool),
+        violation=res["violation"][keep].astype(bool),
+        success=res["success"][keep].astype(bool),
+        truncated=res["truncated"][keep].astype(bool),
+        min_distance=res["min_distance"][keep],
+        length=res["length"][keep].astype(int),
+        time_to_goal=res["time_to_goal"][keep],
+        shield_intervention=res["shield_intervention"][keep],
+        ep_return=res["ep_return"][keep],
         trajectories=[np.array(t) for t in trajectories],
+        partial=partial,
     )
     return results, used_design
 
@@ -328,6 +346,7 @@ def evaluate(
     unshielded_agent: int | None = None,
     record: int = 0,
     progress: bool = False,
+    allow_partial: bool = False,
     **env_kwargs: Any,
 ) -> tuple[dict[str, Any], EpisodeResults]:
     """Evaluate one configuration; returns ``(summary, per-episode results)``.
@@ -361,8 +380,10 @@ def evaluate(
         record=record,
         r=r,
         progress=progress,
+        allow_partial=allow_partial,
     )
     summary = summarize(res, r=r, r_star=config.r_star)
+    summary["partial"] = res.partial
     summary["config"] = {
         "policy": policy,
         "shield": shield,

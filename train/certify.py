@@ -1,0 +1,134 @@
+"""Certify a shielded policy: an exact upper bound on the collision and Ω-violation
+probability from many episodes.
+
+    python -m train.certify --policy aggressive --episodes 300000 --json cert.json
+    python -m train.certify --policy runs/shielded/model.zip --episodes 100000
+
+With k events in n independent episodes the one-sided Clopper–Pearson bound p_hi satisfies
+P(Binomial(n, p_hi) ≤ k) = 1 − confidence; for k = 0 it is 1 − (1 − confidence)^(1/n) ≈ 3/n
+at 95%, so 3·10^5 clean episodes bound the rate below 1e-5. Episode e is seeded
+``seed + e``: runs are reproducible and may be split (``--ray``) without changing totals.
+Ctrl-C writes what finished, marked ``"partial": true``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from colav_env.atomic import atomic_write_json
+from train import evaluate as ev
+
+__all__ = ["clopper_pearson_upper", "certify", "main"]
+
+
+def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
+    """One-sided exact upper confidence bound on a binomial proportion from k of n."""
+    from scipy.stats import beta
+
+    if not (n >= 1 and 0 <= k <= n):
+        raise ValueError(f"need integers 0 <= k <= n, n >= 1; got k = {k}, n = {n}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    return 1.0 if k == n else float(beta.ppf(confidence, k + 1, n - k))
+
+
+def certify(
+    *,
+    policy: str = "aggressive",
+    episodes: int = 300_000,
+    seed: int = 0,
+    n_scenes: int = 4096,
+    max_cycles: int = 100,
+    confidence: float = 0.95,
+    progress: bool = True,
+    ray: str | None | bool = False,
+    **env_kwargs: Any,
+) -> dict[str, Any]:
+    """Run the shielded episodes and return the certificate (a JSON-ready dict)."""
+    t0 = time.perf_counter()
+    kwargs = dict(policy=policy, shield=True, episodes=episodes, seed=seed, n_scenes=n_scenes,
+                  max_cycles=max_cycles, **env_kwargs)  # fmt: skip
+    if ray is not False:
+        from train.distributed import evaluate_on_ray
+
+        summary, res = evaluate_on_ray(ray if isinstance(ray, str) else None, **kwargs)
+    else:
+        summary, res = ev.evaluate(progress=progress, allow_partial=True, **kwargs)
+    n = summary["episodes"]
+    return {
+        "policy": policy,
+        "episodes_requested": episodes,
+        "episodes": n,
+        "partial": bool(getattr(res, "partial", False)),
+        "confidence": confidence,
+        "collisions": summary["collisions"],
+        "collision_upper_bound": clopper_pearson_upper(summary["collisions"], n, confidence),
+        "violations": summary["violations"],
+        "violation_upper_bound": clopper_pearson_upper(summary["violations"], n, confidence),
+        "min_distance": summary["min_distance"],
+        "r": summary["r"],
+        "r_star": summary["r_star"],
+        "seeds": [seed, seed + episodes - 1],
+        "max_cycles": max_cycles,
+        "wall_s": time.perf_counter() - t0,
+        "config": summary["config"],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.certify", description=__doc__.split("\n")[0])
+    p.add_argument("--policy", default="aggressive", help="random, goal, aggressive or a .zip")
+    p.add_argument("--episodes", type=int, default=300_000)
+    p.add_argument("--seed", type=int, default=0, help="episode e uses seed + e")
+    p.add_argument("--n-scenes", type=int, default=4096, help="episodes run in parallel")
+    p.add_argument(
+        "--max-cycles",
+        type=int,
+        default=100,
+        help="policy steps per episode (the encounter happens in the first ~3 s)",
+    )
+    p.add_argument("--scenario", default="random")
+    p.add_argument("--confidence", type=float, default=0.95)
+    p.add_argument("--json", type=Path, help="write the certificate here")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const=True,
+        default=False,
+        metavar="ADDRESS",
+        help="spread episodes over Ray workers (no ADDRESS: a local loopback cluster)",
+    )
+    a = p.parse_args(argv)
+    try:
+        if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
+            raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
+        cert = certify(policy=a.policy, episodes=a.episodes, seed=a.seed, n_scenes=a.n_scenes,
+                       max_cycles=a.max_cycles, confidence=a.confidence, progress=a.progress,
+                       ray=a.ray, scenario=a.scenario)  # fmt: skip
+    except ValueError as exc:
+        print(f"train.certify: {exc}", file=sys.stderr)
+        return 2
+    c = int(100 * a.confidence)
+    print(f"{cert['episodes']} episodes{' (PARTIAL)' if cert['partial'] else ''} of "
+          f"{a.policy} behind the shield in {cert['wall_s']:.1f} s")  # fmt: skip
+    print(
+        f"collisions (<= r* = {cert['r_star']:g} m): {cert['collisions']}, "
+        f"P(collision) <= {cert['collision_upper_bound']:.3g} ({c}% Clopper-Pearson)"
+    )
+    print(
+        f"Omega violations (<= r = {cert['r']:.3f} m): {cert['violations']}, "
+        f"P(violation) <= {cert['violation_upper_bound']:.3g}; "
+        f"min distance {cert['min_distance']['min']:.3f} m"
+    )
+    if a.json:
+        atomic_write_json(a.json, cert)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
