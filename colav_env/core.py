@@ -332,10 +332,11 @@ class BatchedCore:
             self._sc_vec, self._sc_agent, parallel=self.B >= 64,
         )  # fmt: skip
         self.ptr = (self.ptr + self.substeps) % self.H
-        info = {k: self._out_info[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
+        info_arr = self._out_info.copy()
+        info = {k: info_arr[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
         return StepOutput(
             self._out_obs.copy(), self._out_reward.copy(), self._out_term.copy(),
-            self._out_trunc.copy(), {k: v.copy() for k, v in info.items()},
+            self._out_trunc.copy(), info,
         )  # fmt: skip
 
     def _step_numpy(self, actions: np.ndarray) -> StepOutput:

@@ -9,13 +9,20 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["zoh_step", "action_to_objective", "damped_objective"]
+__all__ = ["zoh_step", "action_to_objective", "damped_objective", "V_TINY"]
+
+#: Velocity components below this [m/s] are set to exactly 0 after each step. The damping
+#: of eq. (2) decays a resting agent's velocity geometrically; without this it reaches
+#: subnormal floats, where every arithmetic operation becomes ~100x slower. 1e-150 keeps
+#: squares normal and is physically zero (a metre in 3e142 years).
+V_TINY = 1e-150
 
 
 def zoh_step(q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float) -> None:
     """Exact zero-order-hold step of q̈ = u (eq. 1) over ``h`` seconds, in place.
 
     ``q ← q + v h + ½ u h²``, ``v ← v + u h``; exact because u is constant over the step.
+    Velocity components below :data:`V_TINY` are then set to 0 (see there).
 
     :param q: positions (..., n) [m], updated in place
     :param v: velocities (..., n) [m/s], updated in place
@@ -24,6 +31,7 @@ def zoh_step(q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float) -> None:
     """
     q += v * h + (0.5 * h * h) * u
     v += u * h
+    v[np.abs(v) < V_TINY] = 0.0
 
 
 def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray:

@@ -22,6 +22,7 @@ import numba as nb
 import numpy as np
 
 from colav_env import sensing as S
+from colav_env.dynamics import V_TINY
 
 __all__ = [
     "NotCompilable",
@@ -455,6 +456,8 @@ def _step_impl(
                 for k in range(n):
                     q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
                     v[b, i, k] += u[i, k] * hsub
+                    if abs(v[b, i, k]) < V_TINY:  # no subnormals (colav_env.dynamics.V_TINY)
+                        v[b, i, k] = 0.0
             slot = (ptr + sub + 1) % H
             for i in range(2):
                 for k in range(n):

@@ -39,15 +39,21 @@ class ShieldController:
         self.h = np.asarray(h, dtype=float)
         self.R = np.asarray(R, dtype=float)
         self.shielded = np.asarray(shielded, dtype=bool)
+        self._kernel_for = None
+        self._kernel = None
         check_law_parameters(mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
 
     def kernel_params(self, core):
-        """The compiled kernel's view of this controller: (mode, shielded, r, h, K^a)."""
-        if not (np.array_equal(self.mu_bar, core.mu_bar) and np.array_equal(self.k, core.k)
-                and np.array_equal(self.R, core.R)):  # fmt: skip
-            return None  # built for another core: let the NumPy path run it as given
-        ka = k_a(self.mu_bar, self.r, self.h, self.R)
-        return 1, self.shielded.copy(), self.r, self.h.copy(), np.asarray(ka, dtype=float)
+        """The compiled kernel's view of this controller: (mode, shielded, r, h, K^a), or
+        ``None`` if it was built for other μ̄, k or R than ``core``'s (the NumPy path then
+        runs it as given). Computed once per core."""
+        if self._kernel_for is not core:
+            same = (np.array_equal(self.mu_bar, core.mu_bar) and np.array_equal(self.k, core.k)
+                    and np.array_equal(self.R, core.R))  # fmt: skip
+            ka = np.asarray(k_a(self.mu_bar, self.r, self.h, self.R), dtype=float)
+            self._kernel = (1, self.shielded.copy(), self.r, self.h.copy(), ka) if same else None
+            self._kernel_for = core
+        return self._kernel
 
     def __call__(self, u_o, q, v, q_hat_rel, detected):
         u_a = avoidance_control(q_hat_rel, mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
