@@ -131,7 +131,7 @@ class BatchedCore:
         self.q_meas = np.zeros((B, N_AGENTS, n))  # agent i's measurement of agent j's position
         self.err_norm = np.zeros((B, N_AGENTS))  # ‖d_i‖ of the latest measurement
         self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
-        self.min_dist = np.full(B, np.inf)
+        self.min_dist = np.full(B, np.finfo(float).max)  # finite (the kernels assume it)
         self.rng_state = K.seed_states([None] * B)
         self._id = np.eye(N_AGENTS)
         try:
