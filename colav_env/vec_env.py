@@ -28,38 +28,60 @@ from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS
 __all__ = ["ColavVecEnv", "make_vec_env", "MarkTruncations", "SlotInfo"]
 
 
+class _Frame:
+    """One step's info arrays (flat over slots) and the extra keys set on slots."""
+
+    __slots__ = ("arrays", "extra")
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.arrays = arrays
+        self.extra: dict[int, dict[str, Any]] = {}
+
+
 class SlotInfo(MutableMapping):
-    """One slot's info dict, read lazily from the step's info arrays.
+    """One slot's info dict: a view of the latest step's info arrays.
 
     Behaves as the PettingZoo env's per-agent info dict (the same keys, float values) plus
-    whatever is set on it (``terminal_observation``, ``TimeLimit.truncated``, ...), without
-    building ``num_envs`` dicts of floats every step. ``copy()`` returns a plain dict.
+    what is set on it (``terminal_observation``, ``TimeLimit.truncated``, ...). The
+    ``num_envs`` views are made once and rebound to each step's arrays, so a step costs no
+    per-slot allocation; like a NumPy buffer, a view read after the next ``step()`` shows
+    that step's values — ``copy()`` gives a plain-dict snapshot (SB3's wrappers copy).
     """
 
-    __slots__ = ("_arrays", "_slot", "_extra")
+    __slots__ = ("_owner", "_slot")
 
-    def __init__(self, arrays: dict[str, np.ndarray], slot: int) -> None:
-        self._arrays = arrays
+    def __init__(self, owner: ColavVecEnv, slot: int) -> None:
+        self._owner = owner
         self._slot = slot
-        self._extra: dict[str, Any] = {}
 
     def __getitem__(self, key: str) -> Any:
-        if key in self._extra:
-            return self._extra[key]
-        return float(self._arrays[key][self._slot])
+        frame = self._owner._frame
+        extra = frame.extra.get(self._slot)
+        if extra is not None and key in extra:
+            return extra[key]
+        return float(frame.arrays[key][self._slot])
 
     def __setitem__(self, key: str, value: Any) -> None:
-        self._extra[key] = value
+        self._owner._frame.extra.setdefault(self._slot, {})[key] = value
 
     def __delitem__(self, key: str) -> None:
-        del self._extra[key]
+        del self._owner._frame.extra[self._slot][key]
 
     def __iter__(self):
-        yield from self._arrays
-        yield from (k for k in self._extra if k not in self._arrays)
+        frame = self._owner._frame
+        yield from frame.arrays
+        yield from (k for k in frame.extra.get(self._slot, ()) if k not in frame.arrays)
 
     def __len__(self) -> int:
-        return len(self._arrays) + sum(k not in self._arrays for k in self._extra)
+        return sum(1 for _ in self)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        frame = self._owner._frame
+        extra = frame.extra.get(self._slot)
+        if extra is not None and key in extra:
+            return extra[key]
+        arr = frame.arrays.get(key)
+        return default if arr is None else float(arr[self._slot])
 
     def copy(self) -> dict[str, Any]:
         return dict(self)
@@ -106,6 +128,8 @@ class ColavVecEnv(VecEnv):
         act_space = spaces.Box(-1.0, 1.0, (config.n_dof,), dtype=np.float32)
         super().__init__(N_AGENTS * n_scenes, obs_space, act_space)
         self._actions: np.ndarray | None = None
+        self._views = [SlotInfo(self, s) for s in range(N_AGENTS * n_scenes)]
+        self._frame = _Frame({})
         self._ep_return = np.zeros((n_scenes, N_AGENTS))
         self._ep_len = np.zeros(n_scenes, dtype=np.int64)
 
@@ -175,8 +199,8 @@ class ColavVecEnv(VecEnv):
         return obs, rewards, dones, infos
 
     def _infos(self, info: dict[str, np.ndarray]) -> list[SlotInfo]:
-        flat = {k: info[k].reshape(-1) for k in self.info_keys}
-        return [SlotInfo(flat, s) for s in range(self.num_envs)]
+        self._frame = _Frame({k: info[k].reshape(-1) for k in self.info_keys})
+        return list(self._views)
 
     def close(self) -> None:
         pass
