@@ -265,7 +265,13 @@ class ColavParallelEnv(ParallelEnv):
             collided=self._collided,
         )
 
-    def render(self) -> np.ndarray | None:
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Render in ``render_mode``; ``mode`` (RLlib passes one) must be None or that mode."""
+        if mode is not None and mode != self.render_mode:
+            raise ValueError(
+                f"render(mode) must be None or the env's render_mode {self.render_mode!r}, "
+                f"got {mode!r}"
+            )
         if self.render_mode is None:
             import gymnasium
 

@@ -211,3 +211,7 @@ class AvoidanceShield(BaseParallelWrapper):
         base.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
         base.render_regions = (self.design.r, np.array(self.design.r_bar))
         base.shield = self
+
+    def render(self, mode: str | None = None):
+        """The wrapped env's frame (``mode`` as in :meth:`ColavParallelEnv.render`)."""
+        return self.env.render() if mode is None else self.env.render(mode)

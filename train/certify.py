@@ -45,17 +45,24 @@ def certify(
     max_cycles: int = 100,
     confidence: float = 0.95,
     progress: bool = True,
-    ray: str | None | bool = False,
+    ray: str | None = None,
+    ray_chunks: int | None = None,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """Run the shielded episodes and return the certificate (a JSON-ready dict)."""
+    """Run the shielded episodes and return the certificate (a JSON-ready dict).
+
+    :param ray: ``None`` runs locally; otherwise a Ray address, or
+        :data:`train.distributed.LOCAL` for a private loopback cluster
+    """
     t0 = time.perf_counter()
     kwargs = dict(policy=policy, shield=True, episodes=episodes, seed=seed, n_scenes=n_scenes,
                   max_cycles=max_cycles, **env_kwargs)  # fmt: skip
-    if ray is not False:
-        from train.distributed import evaluate_on_ray
+    if ray is not None:
+        from train.distributed import maybe_ray
 
-        summary, res = evaluate_on_ray(ray if isinstance(ray, str) else None, **kwargs)
+        summary, res = maybe_ray(
+            ray, chunks=ray_chunks, progress=progress, allow_partial=True, **kwargs
+        )
     else:
         summary, res = ev.evaluate(progress=progress, allow_partial=True, **kwargs)
     n = summary["episodes"]
@@ -109,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
         cert = certify(policy=a.policy, episodes=a.episodes, seed=a.seed, n_scenes=a.n_scenes,
                        max_cycles=a.max_cycles, confidence=a.confidence, progress=a.progress,
-                       ray=a.ray, scenario=a.scenario)  # fmt: skip
-    except ValueError as exc:
+                       ray=a.ray, ray_chunks=a.ray_chunks, scenario=a.scenario)  # fmt: skip
+    except (ValueError, ConnectionError) as exc:
         print(f"train.certify: {exc}", file=sys.stderr)
         return 2
     c = int(100 * a.confidence)

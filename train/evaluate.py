@@ -569,11 +569,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--md", type=Path, help="write a markdown table here")
     p.add_argument("--figures", type=Path, help="directory for the figures")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    from train.distributed import add_ray_argument, maybe_ray
+
+    add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
     a = p.parse_args(argv)
     try:
         if a.episodes < 1 or a.n_scenes < 1:
             raise ValueError("--episodes and --n-scenes must be >= 1")
-        summary, res = evaluate(
+        summary, res = maybe_ray(
+            a.ray,  # None: the plain local evaluate(), no Ray at all
+            chunks=a.ray_chunks,
             policy=a.policy,
             shield=a.shield,
             episodes=a.episodes,
@@ -586,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario=a.scenario,
             max_cycles=a.max_cycles,
         )
-    except ValueError as exc:
+    except (ValueError, ConnectionError) as exc:
         print(f"train.evaluate: {exc}", file=sys.stderr)
         return 2
 

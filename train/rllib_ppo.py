@@ -1,0 +1,424 @@
+"""Train PPO with RLlib on colav, behind the avoidance shield or not, on any Ray cluster.
+
+Read top to bottom: the arguments, the env, the metrics callback, the algorithm, the run.
+
+    python -m train.rllib_ppo --shield --iterations 50 --out runs/rllib_shielded
+    python -m train.rllib_ppo --no-shield --iterations 50 --out runs/rllib_unshielded
+    python -m train.rllib_ppo --address 127.0.0.1:6379 --num-env-runners 8 --out runs/big
+
+The env is ``colav_v0.parallel_env`` (wrapped in :class:`shields.AvoidanceShield` unless
+``--no-shield``) behind RLlib's ``ParallelPettingZooEnv``, registered with Tune as
+``"colav_v0"``. Both agents share one policy, ``"shared"`` (parameter sharing; the
+observation's one-hot tells the agents apart). Observations are standardised by RLlib's
+``MeanStdFilter`` connector, whose statistics are part of the checkpoint. RLlib's new API
+stack (RLModule, Learner, EnvRunner, ConnectorV2) is used, as in Ray 2.60.
+
+``--address``: none starts a private Ray cluster on this machine's loopback (127.0.0.1);
+``HOST:PORT`` or ``auto`` joins a running one (``ray start --head``); the ``colav_env``,
+``shields`` and ``train`` packages of this checkout are shipped to its workers.
+
+``DIR/`` receives ``checkpoint/`` (``Algorithm.save_to_path``; load it with
+``ray.rllib.algorithms.algorithm.Algorithm.from_checkpoint``), ``metrics.json`` (one row
+per iteration: episode return mean, episode length, collision / Ω-cost / success rates,
+minimum distance, shield activity, steps and time; episode metrics are RLlib's running
+means over the last ``metrics_window`` episodes, ``null`` before the first episode ends)
+and ``config.json`` (these arguments, the env and shield design, RLlib's full config).
+:class:`RLlibPolicy` turns the checkpoint into a batched policy for :mod:`train.evaluate`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from colav_env.atomic import atomic_write_json
+from train.cli import field_docs
+
+__all__ = [
+    "Args",
+    "ENV_NAME",
+    "POLICY",
+    "make_env",
+    "build_config",
+    "train",
+    "RLlibPolicy",
+    "parse_args",
+    "main",
+]
+
+#: the name the env is registered under with ``ray.tune.registry.register_env``
+ENV_NAME = "colav_v0"
+#: the one policy (RLModule) both agents share
+POLICY = "shared"
+
+
+@dataclass
+class Args:
+    """Command-line arguments of ``python -m train.rllib_ppo`` (each field is a ``--flag``)."""
+
+    out: str = "runs/rllib_ppo"
+    """output directory"""
+    address: str | None = None
+    """Ray cluster to run on (HOST:PORT, auto, ray://HOST:PORT); default: a private local
+    cluster on 127.0.0.1"""
+    shield: bool = True
+    """train behind the avoidance shield (``--no-shield`` for the plain env)"""
+    iterations: int = 50
+    """training iterations (each samples ``train_batch_size`` env steps, then updates)"""
+    seed: int = 0
+    """seed of the env runners' scenes, the policy initialisation and PPO's sampling"""
+    max_cycles: int = 300
+    """policy steps (0.05 s each) before an episode is truncated"""
+    num_env_runners: int = 1
+    """remote sampling actors (1 CPU each); 0 samples in the driver"""
+    num_envs_per_env_runner: int = 1
+    """envs each runner steps in turn"""
+    num_cpus: int | None = None
+    """CPUs of the local cluster (default: this machine's; ignored with --address)"""
+    train_batch_size: int = 4000
+    """env steps per iteration (each env step is one step of both agents)"""
+    minibatch_size: int = 512
+    """SGD minibatch size (agent steps)"""
+    num_epochs: int = 10
+    """optimisation epochs per iteration"""
+    lr: float = 3e-4
+    """Adam step size"""
+    gamma: float = 0.99
+    """discount"""
+    gae_lambda: float = 0.95
+    """GAE λ"""
+    clip_param: float = 0.2
+    """PPO clipping"""
+    entropy_coeff: float = 0.0
+    """entropy bonus"""
+    hidden: list[int] = field(default_factory=lambda: [128, 128])
+    """hidden layer sizes of the policy and value networks"""
+    metrics_window: int = 100
+    """episodes RLlib averages the episode metrics over"""
+    checkpoint_every: int = 10
+    """iterations between checkpoints (0: only at the end)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(
+        prog="python -m train.rllib_ppo", description=__doc__.split("\n")[0]
+    )
+    docs = field_docs(Args)
+    kinds = {"int": int, "float": float, "int | None": int, "str": str, "str | None": str}
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        doc = docs.get(f.name, "")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=doc)
+        elif f.name == "hidden":
+            p.add_argument(flag, type=int, nargs="+", default=default, help=doc)
+        else:
+            p.add_argument(flag, type=kinds[str(f.type)], default=default, help=doc)
+    args = Args(**vars(p.parse_args(argv)))
+    validate(args)
+    return args
+
+
+def validate(args: Args) -> None:
+    for name in (
+        "iterations",
+        "max_cycles",
+        "num_envs_per_env_runner",
+        "train_batch_size",
+        "minibatch_size",
+        "num_epochs",
+        "metrics_window",
+    ):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    for name in ("num_env_runners", "checkpoint_every"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise ValueError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    if not args.hidden or min(args.hidden) < 1:
+        raise ValueError(f"--hidden must be positive layer sizes, got {args.hidden}")
+    for name in ("lr", "gamma", "gae_lambda", "clip_param"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    if not (math.isfinite(args.entropy_coeff) and args.entropy_coeff >= 0):
+        raise ValueError(f"--entropy-coeff must be >= 0, got {args.entropy_coeff}")
+
+
+# ---------------------------------------------------------------------- the env
+def make_env(env_config: dict[str, Any]):
+    """The RLlib env: ``ParallelPettingZooEnv`` over ``colav_v0.parallel_env``.
+
+    :param env_config: ``shield`` (bool, default True) and any ``colav_v0.parallel_env``
+        option (``max_cycles``, ``scenario``, ...); RLlib passes an ``EnvContext``
+    """
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    from colav_env import colav_v0
+    from shields import AvoidanceShield
+
+    options = dict(env_config)
+    shield = options.pop("shield", True)
+    env = colav_v0.parallel_env(**options)
+    if shield:
+        env = AvoidanceShield(env)
+    return ParallelPettingZooEnv(env)
+
+
+def shared_policy(agent_id, episode=None, **kwargs) -> str:
+    """Policy mapping: every agent acts with :data:`POLICY`."""
+    return POLICY
+
+
+def observation_filter(env=None, spaces=None, device=None):
+    """Env-to-module connector: running mean/std standardisation of each agent's obs."""
+    from ray.rllib.connectors.env_to_module import MeanStdFilter
+
+    return MeanStdFilter(multi_agent=True)
+
+
+# ---------------------------------------------------------------------- metrics
+def _metrics_callback_cls(window: int):
+    """An ``RLlibCallback`` logging the env's safety infos per finished episode."""
+    from ray.rllib.callbacks.callbacks import RLlibCallback
+
+    class ColavMetrics(RLlibCallback):
+        """Per episode: collision (true distance ≤ r*), Ω cost (policy steps with distance
+        ≤ r), success, minimum distance, mean shield activity; logged as ``colav/*``."""
+
+        def on_episode_step(self, *, episode, **kwargs) -> None:
+            infos = episode.get_infos(-1)  # {agent: the info of the step just taken}
+            if not infos:
+                return
+            data = episode.custom_data  # carried over when RLlib cuts an episode in chunks
+            data["cost"] = data.get("cost", 0.0) + max(i["cost"] for i in infos.values())
+            active = [i.get("shield_active", 0.0) for i in infos.values()]
+            data["active"] = data.get("active", 0.0) + sum(active) / len(active)
+            data["steps"] = data.get("steps", 0) + 1
+
+        def on_episode_end(self, *, episode, metrics_logger, **kwargs) -> None:
+            infos = episode.get_infos(-1)
+            data = episode.custom_data
+            steps = max(data.get("steps", 0), 1)
+            values = {
+                "collision": max(i["collision"] for i in infos.values()),
+                "success": max(i["success"] for i in infos.values()),
+                "min_distance": min(i["min_distance"] for i in infos.values()),
+                "cost": data.get("cost", 0.0),
+                "shield_active": data.get("active", 0.0) / steps,
+            }
+            for key, v in values.items():
+                metrics_logger.log_value(("colav", key), float(v), reduce="mean", window=window)
+
+    return ColavMetrics
+
+
+# ---------------------------------------------------------------------- the algorithm
+def build_config(args: Args):
+    """The RLlib ``PPOConfig`` for ``args`` (the env must be registered, see :func:`train`)."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config={"shield": args.shield, "max_cycles": args.max_cycles})
+        .framework("torch")
+        .env_runners(
+            num_env_runners=args.num_env_runners,
+            num_envs_per_env_runner=args.num_envs_per_env_runner,
+            env_to_module_connector=observation_filter,
+        )
+        .multi_agent(policies={POLICY}, policy_mapping_fn=shared_policy)
+        .rl_module(
+            rl_module_spec=MultiRLModuleSpec(
+                rl_module_specs={
+                    POLICY: RLModuleSpec(
+                        model_config=DefaultModelConfig(fcnet_hiddens=list(args.hidden))
+                    )
+                }
+            )
+        )
+        .training(
+            train_batch_size_per_learner=args.train_batch_size,
+            minibatch_size=args.minibatch_size,
+            num_epochs=args.num_epochs,
+            lr=args.lr,
+            gamma=args.gamma,
+            lambda_=args.gae_lambda,
+            clip_param=args.clip_param,
+            entropy_coeff=args.entropy_coeff,
+        )
+        .learners(num_learners=0)
+        .callbacks(_metrics_callback_cls(args.metrics_window))
+        .reporting(metrics_num_episodes_for_smoothing=args.metrics_window)
+        .debugging(seed=args.seed)
+    )
+
+
+def metrics_row(result: dict[str, Any], iteration: int, elapsed: float) -> dict[str, Any]:
+    """One ``metrics.json`` row from an ``Algorithm.train()`` result."""
+    runners = result.get("env_runners", {})
+    colav = runners.get("colav", {})
+
+    def num(v: Any) -> float | None:
+        if v is None:
+            return None
+        v = float(v)
+        return v if math.isfinite(v) else None
+
+    return {
+        "iteration": iteration,
+        "env_steps": int(result.get("num_env_steps_sampled_lifetime", 0)),
+        "agent_steps": int(sum(runners.get("num_agent_steps_sampled_lifetime", {}).values())),
+        "episodes": int(runners.get("num_episodes_lifetime", 0)),
+        "episode_return_mean": num(runners.get("episode_return_mean")),
+        "episode_len_mean": num(runners.get("episode_len_mean")),
+        "collision_rate": num(colav.get("collision")),
+        "cost_mean": num(colav.get("cost")),
+        "success_rate": num(colav.get("success")),
+        "min_distance_mean": num(colav.get("min_distance")),
+        "shield_active": num(colav.get("shield_active")),
+        "time_s": elapsed,
+    }
+
+
+# ---------------------------------------------------------------------- the trained policy
+class RLlibPolicy:
+    """A checkpoint of this script as a batched policy for :mod:`train.evaluate`.
+
+    Called on observations (..., N, obs_dim) — agents on the second-to-last axis, in
+    ``possible_agents`` order — returns deterministic actions (..., N, n): each agent's
+    observation standardised by its ``MeanStdFilter`` statistics from the checkpoint (not
+    updated), then the shared RLModule's Gaussian mean, clipped to the action space as
+    RLlib's env runners do.
+
+    :param checkpoint: the ``DIR/checkpoint`` this script wrote
+    """
+
+    def __init__(self, checkpoint: str | Path) -> None:
+        from ray.rllib.connectors.env_to_module import MeanStdFilter
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        path = Path(checkpoint)
+        module_dir = path / "learner_group" / "learner" / "rl_module" / POLICY
+        filter_dir = path / "env_runner" / "env_to_module_connector" / "MeanStdFilter"
+        for d in (module_dir, filter_dir):
+            if not d.is_dir():
+                raise ValueError(f"{path} is not a checkpoint of train.rllib_ppo: no {d}")
+        self.module = RLModule.from_checkpoint(module_dir)
+        spaces = make_env({"shield": False}).observation_space  # Dict: agent -> Box
+        connector = MeanStdFilter(multi_agent=True, update_stats=False)
+        connector.input_observation_space = spaces  # (its constructor cannot take them)
+        connector.restore_from_path(filter_dir)
+        self.filters = connector._filters  # agent -> RLlib's filter, applied as in training
+        self.path = str(path)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        obs = np.asarray(obs, dtype=np.float32)
+        agents = range(obs.shape[-2])
+        normed = np.stack(
+            [self.filters[f"agent_{i}"](obs[..., i, :], update=False) for i in agents], axis=-2
+        )
+        flat = torch.as_tensor(normed.reshape(-1, obs.shape[-1]), dtype=torch.float32)
+        with torch.no_grad():
+            dist_inputs = self.module.forward_inference({"obs": flat})["action_dist_inputs"]
+        mean = dist_inputs[:, : dist_inputs.shape[-1] // 2].numpy()  # (mean, log std)
+        return np.clip(mean, -1.0, 1.0).astype(np.float32).reshape(obs.shape[:-1] + (-1,))
+
+
+def train(args: Args) -> Path:
+    """Train into ``args.out``; returns the checkpoint directory."""
+    import ray
+    from ray.tune.registry import register_env
+
+    from train.distributed import ray_session
+
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "checkpoint"
+    with ray_session(args.address, num_cpus=args.num_cpus):
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if args.address is None and cpus < args.num_env_runners + 1:
+            raise ValueError(
+                f"the local cluster has {cpus:g} CPUs; the driver and {args.num_env_runners} "
+                f"env runners need {args.num_env_runners + 1}: lower --num-env-runners or "
+                "raise --num-cpus"
+            )
+        register_env(ENV_NAME, make_env)
+        config = build_config(args)
+        algo = config.build_algo()
+        try:
+            probe = make_env(config.env_config).par_env.unwrapped
+            atomic_write_json(
+                out / "config.json",
+                {
+                    "args": dataclasses.asdict(args),
+                    "ray": ray.__version__,
+                    "cluster": ray.cluster_resources(),
+                    "env": probe.config,
+                    "design": None if probe.shield is None else probe.shield.design.to_dict(),
+                    "rllib": config.to_dict(),
+                    "argv": sys.argv,
+                },
+                default=_json_default,
+            )
+            rows: list[dict[str, Any]] = []
+            t0 = time.perf_counter()
+            for it in range(1, args.iterations + 1):
+                row = metrics_row(algo.train(), it, time.perf_counter() - t0)
+                rows.append(row)
+                atomic_write_json(out / "metrics.json", rows)
+                print(
+                    f"iter {it:4d}  env steps {row['env_steps']:8d}  "
+                    f"return {_fmt(row['episode_return_mean'])}  "
+                    f"collision {_fmt(row['collision_rate'])}  cost {_fmt(row['cost_mean'])}  "
+                    f"success {_fmt(row['success_rate'])}",
+                    flush=True,
+                )
+                if args.checkpoint_every and it % args.checkpoint_every == 0:
+                    algo.save_to_path(str(ckpt))
+            algo.save_to_path(str(ckpt))
+        finally:
+            algo.stop()
+    return ckpt
+
+
+def _json_default(o: Any) -> Any:
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return {"type": type(o).__name__, **dataclasses.asdict(o)}
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return repr(o)
+
+
+def _fmt(v: float | None) -> str:
+    return "   -   " if v is None else f"{v:7.3f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+        path = train(args)
+    except ValueError as exc:
+        print(f"train.rllib_ppo: {exc}", file=sys.stderr)
+        return 2
+    print(f"checkpoint: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

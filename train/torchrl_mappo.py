@@ -1,0 +1,335 @@
+"""Train MAPPO (or IPPO) with TorchRL on colav, behind the avoidance shield or not.
+
+Read top to bottom: the arguments, the env, the actor, the critic, the loss, the loop.
+
+    python -m train.torchrl_mappo --frames 200000 --out runs/mappo
+    python -m train.torchrl_mappo --ippo --no-shield --frames 200000 --out runs/ippo_plain
+
+Both agents share one actor (their observation ends with a one-hot agent index). MAPPO's
+critic is centralised: it reads the true global state ``state`` (positions, velocities and
+goals of both agents) and has one value head per agent, since each agent has its own
+reward. IPPO's critic reads only the agent's own observation (shared parameters).
+
+``DIR/`` receives ``policy.pt`` (the actor's ``state_dict``; rebuild it with
+:func:`make_actor`) and ``metrics.json``: these arguments, the shield design, and per
+iteration the mean per-agent reward per step, the mean episode return, the cost (fraction
+of steps inside Ω, distance ≤ r), the collision rate (fraction of the episodes that ended
+in the iteration and ended in a collision; ``null`` when none ended), the minimum distance
+and the losses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import io
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import EnvBase, RewardSum, SerialEnv, TransformedEnv
+from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, TanhNormal
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+
+from colav_env.atomic import atomic_write, atomic_write_json
+from colav_env.config import make_config
+from colav_env.torchrl import GROUP, env_factory, rollout_metrics
+from shields import design_for
+from train.cli import field_docs
+
+__all__ = ["Args", "parse_args", "make_actor", "make_critic", "train", "main"]
+
+OBS = (GROUP, "observation")
+ACTION = (GROUP, "action")
+LOG_PROB = (GROUP, "action_log_prob")
+VALUE = (GROUP, "state_value")
+LOSSES = ("loss_objective", "loss_critic", "loss_entropy")
+
+
+@dataclass
+class Args:
+    """Command-line arguments of ``python -m train.torchrl_mappo`` (each field a ``--flag``)."""
+
+    out: str = "runs/torchrl_mappo"
+    """output directory"""
+    shield: bool = True
+    """train behind the avoidance shield (``--no-shield`` for the plain env)"""
+    ippo: bool = False
+    """IPPO: a decentralised critic on each agent's observation instead of MAPPO's on the state"""
+    frames: int = 200_000
+    """total env steps to collect (one frame = one policy step of both agents)"""
+    seed: int = 0
+    """seed of torch (networks, sampling) and of the envs (TorchRL derives one per env)"""
+    n_envs: int = 4
+    """envs stepped one after the other (SerialEnv) by the collector"""
+    frames_per_batch: int = 4_000
+    """frames collected per iteration (a multiple of --n-envs)"""
+    max_cycles: int = 300
+    """policy steps (0.05 s each) before an episode is truncated"""
+    epochs: int = 10
+    """optimisation passes over each batch"""
+    minibatch_size: int = 500
+    """frames per gradient step"""
+    lr: float = 3e-4
+    """Adam step size"""
+    gamma: float = 0.99
+    """discount"""
+    lmbda: float = 0.95
+    """GAE λ"""
+    clip_epsilon: float = 0.2
+    """PPO clipping"""
+    entropy_coef: float = 1e-3
+    """entropy bonus"""
+    max_grad_norm: float = 1.0
+    """gradient-norm clip"""
+    hidden: int = 128
+    """width of the two hidden layers of the actor and the critic"""
+    threads: int = 1
+    """torch threads (the networks are tiny: more threads only add synchronisation)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    p = argparse.ArgumentParser(
+        prog="python -m train.torchrl_mappo", description=__doc__.split("\n")[0]
+    )
+    docs = field_docs(Args)
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        doc = docs.get(f.name, "")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, default=f.default, action=argparse.BooleanOptionalAction, help=doc)
+        else:
+            kind = {"int": int, "float": float}.get(str(f.type), str)
+            p.add_argument(flag, type=kind, default=f.default, help=doc)
+    args = Args(**vars(p.parse_args(argv)))
+    validate(args)
+    return args
+
+
+def validate(args: Args) -> None:
+    for name in ("frames", "n_envs", "frames_per_batch", "max_cycles", "epochs", "threads"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.frames_per_batch % args.n_envs:
+        raise ValueError(
+            f"--frames-per-batch {args.frames_per_batch} must be a multiple of "
+            f"--n-envs {args.n_envs}"
+        )
+    if not 1 <= args.minibatch_size <= args.frames_per_batch:
+        raise ValueError(
+            f"--minibatch-size must be in [1, --frames-per-batch = {args.frames_per_batch}], "
+            f"got {args.minibatch_size}"
+        )
+    for name in ("lr", "gamma", "lmbda", "clip_epsilon", "max_grad_norm", "hidden"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    if args.entropy_coef < 0:
+        raise ValueError(f"--entropy-coef must be >= 0, got {args.entropy_coef}")
+
+
+# ------------------------------------------------------------------ networks
+def make_actor(env: EnvBase, hidden: int) -> ProbabilisticActor:
+    """Shared-parameter Gaussian actor, squashed by tanh into the action box [-1, 1]^n.
+
+    Reads ``(GROUP, "observation")`` (…, N, 3n+3); writes ``(GROUP, "action")`` (…, N, n)
+    and its log-probability ``(GROUP, "action_log_prob")`` (…, N).
+    """
+    n_agents = env.observation_spec[OBS].shape[-2]
+    obs_dim = env.observation_spec[OBS].shape[-1]
+    action_spec = env.full_action_spec_unbatched[ACTION]
+    net = nn.Sequential(
+        MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=2 * action_spec.shape[-1],
+            n_agents=n_agents,
+            centralized=False,
+            share_params=True,
+            depth=2,
+            num_cells=hidden,
+            activation_class=nn.Tanh,
+        ),
+        NormalParamExtractor(),  # (loc, softplus scale)
+    )
+    module = TensorDictModule(net, in_keys=[OBS], out_keys=[(GROUP, "loc"), (GROUP, "scale")])
+    return ProbabilisticActor(
+        module,
+        spec=action_spec,
+        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        out_keys=[ACTION],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=True,
+        log_prob_key=LOG_PROB,
+    )
+
+
+class _PerAgentHeads(nn.Module):
+    """An MLP on the global state with one value per agent: (…, S) → (…, N, 1)."""
+
+    def __init__(self, state_dim: int, n_agents: int, hidden: int) -> None:
+        super().__init__()
+        self.n_agents = n_agents
+        self.mlp = MLP(
+            in_features=state_dim,
+            out_features=n_agents,
+            depth=2,
+            num_cells=hidden,
+            activation_class=nn.Tanh,
+        )
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.mlp(state).unsqueeze(-1)
+
+
+def make_critic(env: EnvBase, hidden: int, ippo: bool) -> TensorDictModule:
+    """MAPPO: V_i(state) for each agent i; IPPO: V(o_i), shared over agents.
+
+    Writes ``(GROUP, "state_value")`` (…, N, 1).
+    """
+    n_agents = env.observation_spec[OBS].shape[-2]
+    if ippo:
+        net = MultiAgentMLP(
+            n_agent_inputs=env.observation_spec[OBS].shape[-1],
+            n_agent_outputs=1,
+            n_agents=n_agents,
+            centralized=False,
+            share_params=True,
+            depth=2,
+            num_cells=hidden,
+            activation_class=nn.Tanh,
+        )
+        return TensorDictModule(net, in_keys=[OBS], out_keys=[VALUE])
+    net = _PerAgentHeads(env.observation_spec["state"].shape[-1], n_agents, hidden)
+    return TensorDictModule(net, in_keys=["state"], out_keys=[VALUE])
+
+
+# ------------------------------------------------------------------ training
+def train(args: Args) -> dict:
+    """Train, save ``policy.pt`` and ``metrics.json`` into ``args.out``; returns the metrics."""
+    validate(args)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+
+    # env: n_envs colav envs one after the other, with per-agent episode returns; the shield's
+    # design (conditions (9)-(10) for the env's parameters) is solved once and shared
+    design = design_for(make_config(max_cycles=args.max_cycles)) if args.shield else None
+    base = SerialEnv(
+        args.n_envs,
+        env_factory(shield=args.shield, design=design, max_cycles=args.max_cycles, seed=args.seed),
+    )
+    env = TransformedEnv(
+        base,
+        RewardSum(
+            in_keys=[(GROUP, "reward")],
+            out_keys=[(GROUP, "episode_reward")],
+            reset_keys=["_reset"],
+        ),
+    )
+    env.set_seed(args.seed)
+
+    actor = make_actor(env, args.hidden)
+    critic = make_critic(env, args.hidden, args.ippo)
+    with torch.no_grad():  # materialise lazy shapes and check the keys once
+        critic(actor(env.reset()))
+
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=args.frames_per_batch,
+        total_frames=args.frames,
+        device="cpu",
+    )
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(args.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=args.minibatch_size,
+    )
+    loss_module = ClipPPOLoss(
+        actor_network=actor,
+        critic_network=critic,
+        clip_epsilon=args.clip_epsilon,
+        entropy_coeff=args.entropy_coef,
+        normalize_advantage=False,
+    )
+    # the env gives per-agent reward, done and terminated: the advantage is per agent too
+    loss_module.set_keys(
+        reward=(GROUP, "reward"),
+        action=ACTION,
+        sample_log_prob=LOG_PROB,
+        value=VALUE,
+        done=(GROUP, "done"),
+        terminated=(GROUP, "terminated"),
+    )
+    loss_module.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=args.lmbda)
+    optim = torch.optim.Adam(loss_module.parameters(), lr=args.lr)
+
+    history = []
+    frames, t0 = 0, time.perf_counter()
+    for it, batch in enumerate(collector):
+        frames += batch.numel()
+        with torch.no_grad():  # GAE over each env's time axis (the batch is (n_envs, T))
+            loss_module.value_estimator(
+                batch,
+                params=loss_module.critic_network_params,
+                target_params=loss_module.target_critic_network_params,
+            )
+        buffer.extend(batch.reshape(-1))
+        losses = []
+        for _ in range(args.epochs):
+            for _ in range(args.frames_per_batch // args.minibatch_size):
+                terms = loss_module(buffer.sample())
+                loss = sum(terms[k] for k in LOSSES)
+                optim.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(loss_module.parameters(), args.max_grad_norm)
+                optim.step()
+                losses.append(terms.select(*LOSSES).detach())
+        collector.update_policy_weights_()
+
+        row = {"iteration": it, "frames": frames, **rollout_metrics(batch)}
+        done = batch["next", "done"].squeeze(-1)
+        returns = batch["next", GROUP, "episode_reward"][done]  # (episodes, N, 1)
+        row["episode_return"] = float(returns.mean()) if returns.numel() else float("nan")
+        mean_losses = torch.stack(losses).mean()
+        row.update({k: float(v) for k, v in mean_losses.items()})
+        row["time"] = time.perf_counter() - t0
+        print(
+            f"it {it:4d}  frames {frames:8d}  reward {row['reward']:+.3f}  "
+            f"return {row['episode_return']:+8.2f}  cost {row['cost']:.4f}  "
+            f"collision {row['collision_rate']:.3f}  ({row['episodes']:.0f} episodes)",
+            flush=True,
+        )
+        # no episode ended in the batch: the per-episode means are undefined (null in JSON)
+        history.append({k: None if v != v else v for k, v in row.items()})
+    collector.shutdown()  # also closes the envs
+
+    metrics = {
+        "algorithm": "IPPO" if args.ippo else "MAPPO",
+        "args": dataclasses.asdict(args),
+        "design": None if design is None else design.to_dict(),
+        "argv": sys.argv,
+        "iterations": history,
+    }
+    buf = io.BytesIO()
+    torch.save(actor.state_dict(), buf)
+    atomic_write(out / "policy.pt", lambda fh: fh.write(buf.getvalue()), mode="wb")
+    atomic_write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    train(args)
+    print(f"saved {Path(args.out) / 'policy.pt'} and {Path(args.out) / 'metrics.json'}")
+
+
+if __name__ == "__main__":
+    main()
