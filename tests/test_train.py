@@ -171,3 +171,38 @@ def test_demo_end_to_end_tiny(tmp_path):
                 "trajectories_shielded.png", "paper/fig4_trajectories.png"):  # fmt: skip
         assert (out / png).is_file(), png
     assert "| run |" in (out / "summary.md").read_text()
+
+
+# ------------------------------------------------------------------ certification
+def test_certify_cli_bounds_the_rate(tmp_path):
+    res = run("-m", "train.certify", "--episodes", "600", "--n-scenes", "128", "--max-cycles",
+              "60", "--no-progress", "--json", str(tmp_path / "c.json"))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    cert = json.loads((tmp_path / "c.json").read_text())
+    assert cert["episodes"] == 600 and cert["partial"] is False
+    assert cert["collisions"] == 0 and cert["violations"] == 0
+    assert cert["collision_upper_bound"] == pytest.approx(1 - 0.05 ** (1 / 600), rel=1e-9)
+    assert "P(collision) <=" in res.stdout
+
+
+def test_interrupted_runs_keep_the_finished_episodes():
+    from colav_env.config import make_config
+    from train.policies import goal_policy
+
+    calls = {"n": 0}
+
+    def flaky(obs):
+        calls["n"] += 1
+        if calls["n"] > 120:
+            raise KeyboardInterrupt
+        return goal_policy(obs)
+
+    res, _ = ev.run_episodes(make_config(max_cycles=50), flaky, episodes=500, seed=0,
+                             n_scenes=16, allow_partial=True)  # fmt: skip
+    assert res.partial and 0 < len(res.seed) < 500
+    assert (res.length > 0).all()  # only finished episodes are reported
+    s = ev.summarize(res, r=2.29, r_star=1.0)
+    assert s["episodes"] == len(res.seed)
+    with pytest.raises(KeyboardInterrupt):
+        calls["n"] = 0
+        ev.run_episodes(make_config(max_cycles=50), flaky, episodes=500, seed=0, n_scenes=16)

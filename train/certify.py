@@ -102,14 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--confidence", type=float, default=0.95)
     p.add_argument("--json", type=Path, help="write the certificate here")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
-    p.add_argument(
-        "--ray",
-        nargs="?",
-        const=True,
-        default=False,
-        metavar="ADDRESS",
-        help="spread episodes over Ray workers (no ADDRESS: a local loopback cluster)",
-    )
+    from train.distributed import add_ray_argument
+
+    add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
     a = p.parse_args(argv)
     try:
         if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
