@@ -42,16 +42,16 @@ def goal_seeking_action(obs: np.ndarray, *, mu_bar: float, kp: float = DEFAULT_P
     action of the colav action space.
 
     With u^o = μ̄ a for ‖a‖ ≤ 1 that is a = (K_p/μ̄)(q^d − q) radially clipped to norm 1.
-    Same arithmetic as ``train.policies.goal_policy`` (which colav_env may not import), so the
-    two give bit-identical actions for the same agent.
+    ``train.policies.goal_policy`` is this with each agent's μ̄ read from the observation.
 
     :param obs: one agent's observation (..., 3n + 3), layout of :class:`ColavParallelEnv`
-    :param mu_bar: μ̄ of the agent it drives [m/s²]
+    :param mu_bar: μ̄ of the agent it drives [m/s²], a float or broadcastable to ``...``
     :param kp: K_p [1/s²]
     :return: action (..., n) float32 with norm ≤ 1
     """
     n = (obs.shape[-1] - N_AGENTS - 1) // 3
-    a = (kp / np.float64(mu_bar)) * np.asarray(obs[..., :n], dtype=np.float64)
+    gain = (kp / np.asarray(mu_bar, dtype=np.float64))[..., None]  # μ̄ broadcasts over ...
+    a = gain * np.asarray(obs[..., :n], dtype=np.float64)
     norm = np.linalg.norm(a, axis=-1, keepdims=True)
     return (a / np.maximum(1.0, norm)).astype(np.float32)
 

@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from colav_env.single import goal_seeking_action
+
 __all__ = ["goal_policy", "aggressive_policy", "random_policy", "BUILTIN", "dof_of"]
 
 
@@ -35,9 +37,7 @@ def goal_policy(
     """
     n = dof_of(obs)
     mu_i = obs[..., 3 * n + 1 :] @ np.asarray(mu_bar, dtype=float)
-    a = (kp / mu_i)[..., None] * obs[..., :n]
-    norm = np.linalg.norm(a, axis=-1, keepdims=True)
-    return (a / np.maximum(1.0, norm)).astype(np.float32)
+    return goal_seeking_action(obs, mu_bar=mu_i, kp=kp)
 
 
 def aggressive_policy(obs: np.ndarray) -> np.ndarray:
