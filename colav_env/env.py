@@ -10,22 +10,15 @@ from pettingzoo import ParallelEnv
 
 from colav_env.config import EnvConfig, make_config
 from colav_env.core import N_AGENTS, BatchedCore
+from colav_env.kernels import INFO_COLUMNS
 
 __all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "SHIELD_INFO_KEYS", "validate_actions"]
 
 #: info keys of the plain env, present at reset and at every step, each a float
-BASE_INFO_KEYS = (
-    "distance",
-    "min_distance",
-    "measured_distance",
-    "collision",
-    "cost",
-    "detected",
-    "at_goal",
-    "success",
-)
+BASE_INFO_KEYS = INFO_COLUMNS[:8]
 #: info keys an :class:`shields.AvoidanceShield` adds
-SHIELD_INFO_KEYS = ("shield_active", "avoidance", "in_conflict")
+SHIELD_INFO_KEYS = INFO_COLUMNS[8:]
+assert BASE_INFO_KEYS[-1] == "success" and SHIELD_INFO_KEYS[0] == "shield_active"
 
 
 def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:

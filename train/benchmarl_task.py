@@ -28,8 +28,6 @@ use this module's Python API or ``main`` instead.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import functools
 import sys
 from dataclasses import dataclass
@@ -42,7 +40,7 @@ from torchrl.envs import EnvBase
 
 from colav_env.config import make_config
 from colav_env.torchrl import make_env, rollout_metrics
-from train.cli import field_docs
+from train.cli import dataclass_parser
 
 __all__ = ["ColavTask", "ColavTaskClass", "DEFAULT_CONFIG", "Args", "run", "main"]
 
@@ -180,18 +178,9 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(
-        prog="python -m train.benchmarl_task", description=__doc__.split("\n")[0]
+    p = dataclass_parser(
+        Args, prog="python -m train.benchmarl_task", description=__doc__.split("\n")[0]
     )
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        doc = docs.get(f.name, "")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, default=f.default, action=argparse.BooleanOptionalAction, help=doc)
-        else:
-            kind = {"int": int, "float": float}.get(str(f.type), str)
-            p.add_argument(flag, type=kind, default=f.default, help=doc)
     return Args(**vars(p.parse_args(argv)))
 
 

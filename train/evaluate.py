@@ -120,6 +120,20 @@ def stress_config(config: EnvConfig, error_scale: float) -> EnvConfig:
     return dataclasses.replace(config, agents=agents)
 
 
+#: the per-episode quantities, in CSV column order (after ``seed``)
+PER_EPISODE = (
+    "collision",
+    "violation",
+    "success",
+    "truncated",
+    "min_distance",
+    "length",
+    "time_to_goal",
+    "shield_intervention",
+    "ep_return",
+)
+
+
 @dataclass
 class EpisodeResults:
     """Per-episode arrays (length = episodes)."""
@@ -185,20 +199,7 @@ def run_episodes(
             print(f"note: {w.message}", file=sys.stderr)
     r_omega = r if r is not None else (used_design.r if used_design is not None else config.r)
     core.r = r_omega
-    res = {
-        k: np.zeros(episodes)
-        for k in (
-            "collision",
-            "violation",
-            "success",
-            "truncated",
-            "min_distance",
-            "length",
-            "time_to_goal",
-            "shield_intervention",
-            "ep_return",
-        )
-    }
+    res = {k: np.zeros(episodes) for k in PER_EPISODE}
     trajectories: list[list[np.ndarray]] = [[] for _ in range(min(record, episodes))]
     scene_ep = np.full(B, -1, dtype=np.int64)
     ret = np.zeros((B, 2))
@@ -412,18 +413,7 @@ def _reference_r(config: EnvConfig) -> float:
 # ---------------------------------------------------------------------- outputs
 def write_csv(path: Path, res: EpisodeResults) -> None:
     """Per-episode results, atomically."""
-    cols = [
-        "seed",
-        "collision",
-        "violation",
-        "success",
-        "truncated",
-        "min_distance",
-        "length",
-        "time_to_goal",
-        "shield_intervention",
-        "ep_return",
-    ]
+    cols = ["seed", *PER_EPISODE]
 
     def write(fh) -> None:
         w = csv.writer(fh)

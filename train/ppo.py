@@ -14,7 +14,6 @@ and ``learning_curves.png``, TensorBoard logs in ``tb/``, and periodic checkpoin
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import pickle
 import sys
@@ -27,7 +26,7 @@ import numpy as np
 
 from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json
 from colav_env.config import make_config
-from train.cli import field_docs
+from train.cli import dataclass_parser
 
 __all__ = ["Args", "train", "main", "atomic_write_json"]
 
@@ -77,19 +76,7 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(prog="python -m train.ppo", description=__doc__.split("\n")[0])
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        doc = docs.get(f.name, "")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=doc)
-        elif f.name == "net_arch":
-            p.add_argument(flag, type=int, nargs="+", default=default, help=doc)
-        else:
-            kind = {"int": int, "float": float}.get(str(f.type), str)
-            p.add_argument(flag, type=kind, default=default, help=doc)
+    p = dataclass_parser(Args, prog="python -m train.ppo", description=__doc__.split("\n")[0])
     args = Args(**vars(p.parse_args(argv)))
     validate(args)
     return args

@@ -28,7 +28,6 @@ and ``config.json`` (these arguments, the env and shield design, RLlib's full co
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -40,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from colav_env.atomic import atomic_write_json
-from train.cli import field_docs
+from train.cli import dataclass_parser
 
 __all__ = [
     "Args",
@@ -108,21 +107,7 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(
-        prog="python -m train.rllib_ppo", description=__doc__.split("\n")[0]
-    )
-    docs = field_docs(Args)
-    kinds = {"int": int, "float": float, "int | None": int, "str": str, "str | None": str}
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        doc = docs.get(f.name, "")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=doc)
-        elif f.name == "hidden":
-            p.add_argument(flag, type=int, nargs="+", default=default, help=doc)
-        else:
-            p.add_argument(flag, type=kinds[str(f.type)], default=default, help=doc)
+    p = dataclass_parser(Args, prog="python -m train.rllib_ppo", description=__doc__.split("\n")[0])
     args = Args(**vars(p.parse_args(argv)))
     validate(args)
     return args

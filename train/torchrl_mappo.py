@@ -20,7 +20,6 @@ and the losses.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import io
 import sys
@@ -42,7 +41,7 @@ from colav_env.atomic import atomic_write, atomic_write_json
 from colav_env.config import make_config
 from colav_env.torchrl import GROUP, env_factory, rollout_metrics
 from shields import design_for
-from train.cli import field_docs
+from train.cli import dataclass_parser
 
 __all__ = ["Args", "parse_args", "make_actor", "make_critic", "train", "main"]
 
@@ -96,18 +95,9 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(
-        prog="python -m train.torchrl_mappo", description=__doc__.split("\n")[0]
+    p = dataclass_parser(
+        Args, prog="python -m train.torchrl_mappo", description=__doc__.split("\n")[0]
     )
-    docs = field_docs(Args)
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        doc = docs.get(f.name, "")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, default=f.default, action=argparse.BooleanOptionalAction, help=doc)
-        else:
-            kind = {"int": int, "float": float}.get(str(f.type), str)
-            p.add_argument(flag, type=kind, default=f.default, help=doc)
     args = Args(**vars(p.parse_args(argv)))
     validate(args)
     return args
