@@ -13,6 +13,10 @@ shield on and the paper's sensing (delay + noise + bias):
   sensing for the same B scenes, n = 2, written here with everything hard-coded (no
   observations, rewards, infos, resets, generality). It is the "machine limit" reference.
 
+* ``VMAS navigation`` (``--vmas``, needs ``vmas==1.5.2``): agent-steps/s of VMAS's batched
+  ``navigation`` scenario with 2 agents on the CPU at the same number of envs, beside colav's
+  agent-steps/s (= agent-substeps/s / substeps) — the other batched multi-agent simulator.
+
 Also: memory per scene (bytes of the core's arrays at B scenes), and compile cost — the
 time from a fresh interpreter's ``import colav_env`` to the first step, with the on-disk
 numba cache emptied (cold) and filled (warm), each in a subprocess.
@@ -112,6 +116,28 @@ def median_time(fn, repeats: int) -> tuple[float, float, float]:
     return float(np.median(times)), float(min(times)), float(max(times))
 
 
+def vmas_rate(num_envs: int, steps: int, repeats: int) -> float:
+    """Median agent-steps/s of VMAS's ``navigation`` (2 agents, CPU, continuous actions)."""
+    try:
+        import torch
+        import vmas
+    except ImportError as exc:
+        raise SystemExit(f"--vmas needs vmas==1.5.2 ({exc}); pip install vmas==1.5.2") from exc
+    torch.set_num_threads(os.cpu_count() or 1)
+    env = vmas.make_env("navigation", num_envs=num_envs, device="cpu", continuous_actions=True,
+                        n_agents=2, seed=0)  # fmt: skip
+    env.reset()
+    acts = [torch.rand(num_envs, 2) * 2 - 1 for _ in env.agents]
+
+    def run():
+        for _ in range(steps):
+            env.step(acts)
+
+    run()
+    med, _, _ = median_time(run, repeats)
+    return num_envs * len(env.agents) * steps / med
+
+
 def compile_cost() -> dict[str, float]:
     """Seconds from a fresh interpreter's import to the first shielded step, cold and warm."""
     code = (
@@ -142,6 +168,7 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", type=Path)
     p.add_argument("--no-compile-cost", action="store_true", help="skip the subprocess timing")
+    p.add_argument("--vmas", action="store_true", help="also time VMAS 1.5.2 (pip install vmas)")
     a = p.parse_args()
 
     from colav_env import make_vec_env
@@ -207,6 +234,16 @@ def main() -> int:
                        "ratio_to_baseline": rate / base_rate,
                        "min_s": lo, "max_s": hi}  # fmt: skip
         print(f"{name:36s} {med / a.steps * 1e3:9.3f} {rate:18.3e} {rate / base_rate:12.2f}")
+
+    if a.vmas:
+        vm = vmas_rate(B, a.steps, a.repeats)
+        ours = per_step * a.steps / results["vecenv"][0] / S
+        print(
+            f"\nagent-steps/s at {B} envs: colav VecEnv {ours:.3e} ({S} substeps each) vs "
+            f"VMAS navigation (CPU, 2 agents) {vm:.3e}: ratio {ours / vm:.1f}x"
+        )
+        table["vmas_navigation_agent_steps_per_s"] = vm
+        table["colav_vecenv_agent_steps_per_s"] = ours
 
     arrays = ("q", "v", "goal", "hist", "q_meas", "err_norm", "t", "min_dist", "rng_state",
               "_out_obs", "_out_reward", "_out_term", "_out_trunc", "_out_info", "_sc_vec",
