@@ -193,6 +193,7 @@ class TestOnALocalCluster:
         [
             dict(policy="goal", shield=True, record=13),  # the recorded episodes span two chunks
             dict(policy="aggressive", shield=False, unshielded_agent=None),
+            dict(policy="random", shield=False),  # actions keyed by (seed + e, step)
         ],
     )
     def test_ray_equals_local_field_by_field(self, kwargs):

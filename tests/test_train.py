@@ -56,6 +56,15 @@ def test_evaluation_is_deterministic_and_independent_of_batch_size():
     assert c["min_distance"] != a["min_distance"]
 
 
+def test_random_policy_is_keyed_by_episode_not_by_batch():
+    a, ra = ev.evaluate(policy="random", shield=False, episodes=20, seed=3, n_scenes=6)
+    b, rb = ev.evaluate(policy="random", shield=False, episodes=20, seed=3, n_scenes=20)
+    np.testing.assert_array_equal(ra.ep_return, rb.ep_return)
+    # a run split at episode 8 (seed + 8 onward) gives the same episodes
+    _, rc = ev.evaluate(policy="random", shield=False, episodes=12, seed=11, n_scenes=5)
+    np.testing.assert_array_equal(ra.ep_return[8:], rc.ep_return)
+
+
 def test_episode_e_is_the_pettingzoo_episode_seeded_seed_plus_e():
     from colav_env import colav_v0
     from shields import AvoidanceShield

@@ -11,8 +11,8 @@ Ray worker, the per-episode :class:`train.evaluate.EpisodeResults` are concatena
 episode order and summarised by :func:`train.evaluate.summarize` — the summary equals the
 local ``evaluate(...)`` for the same arguments, field by field.
 
-The one exception is ``policy="random"``: its actions come from one generator shared by all
-scenes of a run, so its episodes depend on the batching (locally on ``n_scenes`` too).
+``policy="random"`` too: its actions are keyed by (seed + e, step), not drawn from a shared
+stream (:class:`train.policies.EpisodeRandomPolicy`).
 
 Address (``address`` argument, the CLIs' ``--ray [ADDRESS]``):
 
@@ -53,7 +53,6 @@ import inspect
 import os
 import sys
 import tempfile
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -312,7 +311,7 @@ def evaluate_on_ray(
     """:func:`train.evaluate.evaluate` with its episodes spread over Ray workers.
 
     The summary and per-episode results equal the local ``evaluate(**evaluate_kwargs)``
-    exactly (except for ``policy="random"``, see the module docstring).
+    exactly.
 
     :param address: the Ray cluster (see :func:`init_ray`); ignored if Ray is initialised
     :param chunks: number of contiguous episode chunks, one Ray task (1 CPU) each; default:
@@ -331,12 +330,6 @@ def evaluate_on_ray(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if chunks is not None and chunks < 1:
         raise ValueError(f"chunks must be >= 1, got {chunks}")
-    if policy == "random":
-        warnings.warn(
-            "policy 'random' shares one generator over all scenes of a run, so its episodes "
-            "depend on the chunking: totals will differ from a local run",
-            stacklevel=2,
-        )
     # fail here, before any worker starts, on arguments evaluate() would reject
     from colav_env.config import make_config
 

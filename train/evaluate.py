@@ -33,7 +33,7 @@ from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json, at
 from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.sensing import Scaled
-from train.policies import BUILTIN, goal_policy
+from train.policies import BUILTIN, EpisodeRandomPolicy, goal_policy
 
 __all__ = [
     "clopper_pearson",
@@ -97,8 +97,7 @@ class TrainedPolicy:
 def load_policy(spec: str, config: EnvConfig, seed: int) -> Callable[[np.ndarray], np.ndarray]:
     """A batched policy from a name (``random``, ``goal``, ``aggressive``) or a model path."""
     if spec == "random":
-        rng = np.random.default_rng([seed, 0x5EED])
-        return lambda obs: BUILTIN["random"](obs, rng)
+        return EpisodeRandomPolicy(seed)
     if spec == "goal":
         mu_bar = tuple(a.mu_bar for a in config.agents)
         return lambda obs: goal_policy(obs, mu_bar=mu_bar)
@@ -232,7 +231,11 @@ def run_episodes(
     try:
         while (scene_ep >= 0).any():
             live = scene_ep >= 0
-            acts = np.asarray(policy(core.observations()), dtype=float)
+            obs = core.observations()
+            if getattr(policy, "per_episode", False):  # actions keyed by (episode, step)
+                acts = np.asarray(policy(obs, episode=scene_ep, t=core.t), dtype=float)
+            else:
+                acts = np.asarray(policy(obs), dtype=float)
             acts[~live] = 0.0
             if not np.isfinite(acts).all():
                 raise ValueError("the policy returned non-finite actions")

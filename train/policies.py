@@ -13,7 +13,14 @@ import numpy as np
 
 from colav_env.single import goal_seeking_action
 
-__all__ = ["goal_policy", "aggressive_policy", "random_policy", "BUILTIN", "dof_of"]
+__all__ = [
+    "goal_policy",
+    "aggressive_policy",
+    "random_policy",
+    "EpisodeRandomPolicy",
+    "BUILTIN",
+    "dof_of",
+]
 
 
 def dof_of(obs: np.ndarray) -> int:
@@ -55,6 +62,52 @@ def random_policy(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Uniform in [-1, 1]^n, from the given Generator."""
     n = dof_of(obs)
     return rng.uniform(-1.0, 1.0, obs.shape[:-1] + (n,)).astype(np.float32)
+
+
+_M1, _M2, _GOLD = (
+    np.uint64(0xBF58476D1CE4E5B9),
+    np.uint64(0x94D049BB133111EB),
+    np.uint64(0x9E3779B97F4A7C15),
+)
+
+
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64's output mix of a uint64 array (a bijection with good avalanche)."""
+    x = x ^ (x >> np.uint64(30))
+    x = x * _M1
+    x = x ^ (x >> np.uint64(27))
+    x = x * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+class EpisodeRandomPolicy:
+    """Uniform random actions that depend only on (seed + episode, step, agent, component).
+
+    The evaluation loop passes each scene's episode index and step count, so episode e gets
+    the same actions whichever batch or Ray chunk runs it — ``random`` then gives the same
+    totals however the episodes are split, like the deterministic policies.
+
+    :param seed: the evaluation seed
+    """
+
+    per_episode = True
+
+    def __init__(self, seed: int) -> None:
+        self.key = np.uint64(seed & 0xFFFFFFFFFFFFFFFF)
+
+    def __call__(self, obs: np.ndarray, *, episode: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """obs (B, N, obs_dim), episode (B,), t (B,) -> actions (B, N, n) in [-1, 1)."""
+        n = dof_of(obs)
+        B, N = obs.shape[0], obs.shape[1]
+        with np.errstate(over="ignore"):  # uint64 arithmetic wraps by design
+            e = np.asarray(episode, dtype=np.int64).astype(np.uint64)[:, None, None]
+            step = np.asarray(t, dtype=np.uint64)[:, None, None]
+            lane = np.arange(N * n, dtype=np.uint64).reshape(1, N, n)
+            x = _splitmix64((self.key + e) * _GOLD)  # depends on the episode's seed + e only
+            x = _splitmix64(x + step * _GOLD)
+            x = _splitmix64(x + lane + np.uint64(1))
+        u = (x >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+        return (2.0 * u - 1.0).astype(np.float32).reshape(B, N, n)
 
 
 BUILTIN: dict[str, Callable] = {

@@ -39,7 +39,7 @@ class Args:
     """output directory"""
     shield: bool = True
     """train behind the avoidance shield (``--no-shield`` for the plain env)"""
-    timesteps: int = 600_000
+    timesteps: int = 1_000_000
     """total agent-steps of experience (slots × policy steps)"""
     seed: int = 0
     """seed of the env scenes, the policy initialisation and PPO's sampling"""
