@@ -238,26 +238,6 @@ class ColavParallelEnv(ParallelEnv):
         return self.core.state()[0]
 
     # ------------------------------------------------------------------ rendering
-    def _scene(self):
-        from colav_env.render import RenderScene
-
-        cfg = self.config
-        reach = max(cfg.arena, 8.0) + 2.0
-        r, r_bar = self.render_regions if self.render_regions is not None else (None, None)
-        return RenderScene(
-            positions=self.core.q[0].copy(),
-            goals=self.core.goal[0].copy(),
-            trails=np.array(self._trail),
-            measured=np.where(self.core.detected()[0][:, None], self.core.q_meas[0], np.nan),
-            r_star=cfg.r_star,
-            r=r,
-            r_bar=None if r_bar is None else np.asarray(r_bar),
-            R=self.core.R.copy(),
-            extent=(-reach, reach, -reach, reach),
-            time=self.time,
-            collided=self._collided,
-        )
-
     def render(self, mode: str | None = None) -> np.ndarray | None:
         """Render in ``render_mode``; ``mode`` (RLlib passes one) must be None or that mode."""
         if mode is not None and mode != self.render_mode:
@@ -270,9 +250,17 @@ class ColavParallelEnv(ParallelEnv):
 
             gymnasium.logger.warn("render() called without render_mode; returning None")
             return None
-        from colav_env.render import HumanViewer, render_rgb
+        from colav_env.render import HumanViewer, render_rgb, scene_of
 
-        frame = render_rgb(self._scene())
+        frame = render_rgb(
+            scene_of(
+                self.core,
+                0,
+                trail=self._trail,
+                regions=self.render_regions,
+                collided=self._collided,
+            )  # fmt: skip
+        )
         if self.render_mode == "rgb_array":
             return frame
         if self._viewer is None:

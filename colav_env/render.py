@@ -40,7 +40,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from colav_env.atomic import atomic_write
 
-__all__ = ["AGENT_COLORS", "HumanViewer", "RenderScene", "render_rgb", "save_gif"]
+__all__ = ["AGENT_COLORS", "HumanViewer", "RenderScene", "render_rgb", "save_gif", "scene_of"]
 
 #: RGB colour of agent i is ``AGENT_COLORS[i % len(AGENT_COLORS)]`` (agent_0 blue, agent_1
 #: orange, as matplotlib's tab10).
@@ -580,3 +580,31 @@ class HumanViewer:
             self._pyplot().close(self._fig)
         self._fig = None
         self._image = None
+
+
+def scene_of(core, b: int = 0, *, trail, regions=None, collided: bool = False) -> RenderScene:
+    """The :class:`RenderScene` of scene ``b`` of a :class:`colav_env.core.BatchedCore`.
+
+    Shared by every front that renders. The other agent's measured position is drawn only
+    where it is detected.
+
+    :param trail: past positions of scene b (T, N, n)
+    :param regions: ``(r, r_bar)`` of an installed shield, drawn as Ω and W_i, or ``None``
+    :param collided: tint the frame as a collision
+    """
+    cfg = core.config
+    reach = max(cfg.arena, 8.0) + 2.0
+    r, r_bar = regions if regions is not None else (None, None)
+    return RenderScene(
+        positions=core.q[b].copy(),
+        goals=core.goal[b].copy(),
+        trails=np.asarray(trail),
+        measured=np.where(core.detected()[b][:, None], core.q_meas[b], np.nan),
+        r_star=cfg.r_star,
+        r=r,
+        r_bar=None if r_bar is None else np.asarray(r_bar),
+        R=core.R.copy(),
+        extent=(-reach, reach, -reach, reach),
+        time=float(core.t[b]) * cfg.dt,
+        collided=collided,
+    )

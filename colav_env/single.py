@@ -273,24 +273,12 @@ class ColavSingleEnv(gymnasium.Env):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without render_mode; returning None")
             return None
-        from colav_env.render import RenderScene, render_rgb
+        from colav_env.render import render_rgb, scene_of
 
-        core, cfg = self.core, self.config
-        reach = max(cfg.arena, 8.0) + 2.0
-        scene = RenderScene(
-            positions=core.q[0].copy(),
-            goals=core.goal[0].copy(),
-            trails=np.array(self._trail if self._trail else [core.q[0]]),
-            measured=np.where(core.detected()[0][:, None], core.q_meas[0], np.nan),
-            r_star=cfg.r_star,
-            r=self.design.r,
-            r_bar=np.array(self.design.r_bar),
-            R=core.R.copy(),
-            extent=(-reach, reach, -reach, reach),
-            time=self.time,
-            collided=self._collided,
-        )
-        return render_rgb(scene)
+        trail = self._trail if self._trail else [self.core.q[0]]
+        regions = (self.design.r, np.array(self.design.r_bar))
+        return render_rgb(scene_of(self.core, 0, trail=trail, regions=regions,
+                                   collided=self._collided))  # fmt: skip
 
 
 def register_gymnasium() -> None:
