@@ -146,7 +146,7 @@ class BatchedCore:
         self._out_term = np.zeros(B, dtype=np.bool_)
         self._out_trunc = np.zeros(B, dtype=np.bool_)
         self._out_info = np.zeros((B, N_AGENTS, len(K.INFO_COLUMNS)))
-        self._sc_vec = np.zeros((B, 8, n + 2))
+        self._sc_vec = np.zeros((B, 8, 3 * n + 2))
         self._sc_agent = np.zeros((B, 8, N_AGENTS))
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])

@@ -7,7 +7,12 @@ history, then rewards, terminations, infos and observations — in one call of
 ``UniformNoise``, ``Bias``, ``TangentAdversary``, and ``Sum``/``Scaled`` of them) and
 built-in controllers are compiled into flat parameter arrays by :func:`compile_sensing`;
 any other model or controller makes the core take its NumPy path (``BatchedCore._step_numpy``),
-which calls the Python protocol — same arithmetic, same random stream (tested equal).
+which calls the Python protocol — same random stream, agreeing to rounding (tested).
+
+The math exists once: the avoidance law (:func:`_law`), the noise sampler
+(:func:`_ball_point`) and the adversary (:func:`_adversary_error`) are the functions
+``shields.law.avoidance_control``, ``UniformNoise.error`` and ``TangentAdversary.error``
+call too (through :func:`law_rows`, :func:`noise_rows`, :func:`adversary_rows`).
 
 Randomness: each scene owns a xoshiro256** state (4 × uint64), seeded from
 ``numpy.random.SeedSequence(seed)``; :func:`draw_uniforms` and the kernels draw from it in
@@ -186,9 +191,101 @@ def _pnorm(x, n):
 
 
 @_inline
+def n_uniform_of(n):
+    """U[0,1) draws per noise sample in n dimensions (``UniformNoise.n_uniform``)."""
+    return 2 if n == 2 else 2 * ((n + 1) // 2) + 1
+
+
+@_jit
+def _ball_point(u, n, rho, out):
+    """A point uniform in the open n-ball of radius rho from U[0,1) draws u, into out (n,).
+
+    n = 2: polar, angle 2πu₀ and radius ρ√u₁. Otherwise: a Box–Muller Gaussian direction
+    (pairs u₂ₚ, u₂ₚ₊₁) and radius ρ u_m^(1/n) (m = 2⌈n/2⌉). u < 1 keeps it open."""
+    if n == 2:
+        ang = 2 * math.pi * u[0]
+        rad = rho * math.sqrt(u[1])
+        out[0] = rad * math.cos(ang)
+        out[1] = rad * math.sin(ang)
+        return
+    m = 2 * ((n + 1) // 2)
+    for p in range(m // 2):
+        rad = math.sqrt(-2.0 * math.log(1.0 - u[2 * p]))  # 1 - u in (0, 1]
+        out[2 * p] = rad * math.cos(2 * math.pi * u[2 * p + 1])
+        if 2 * p + 1 < n:
+            out[2 * p + 1] = rad * math.sin(2 * math.pi * u[2 * p + 1])
+    nrm = _pnorm(out, n)
+    radius = u[m] ** (1.0 / n)
+    for k in range(n):
+        dirk = out[k] / nrm if nrm > 0 else (1.0 if k == 0 else 0.0)  # |z| = 0: probability 0
+        out[k] = rho * (dirk * radius)
+
+
+@_jit
+def _adversary_error(rel, n, delta, far, side, out):
+    """The worst-case error of :class:`colav_env.sensing.TangentAdversary` into out (n,).
+
+    rel = q_i − q_j (overwritten with its unit vector e). far: d = −Δ e. Tangent: for
+    ‖rel‖ = D > Δ, d = (Δ²/D) e + Δ√(1 − Δ²/D²) p with p ⟂ e (e rotated +90° by ``side`` in
+    the plane; in n ≥ 3 Gram–Schmidt of the first axis, or the second if e is along the
+    first), so ∠(q_ij, q̂_ij) = asin(Δ/D); for D ≤ Δ, d = Δ e."""
+    dist = _pnorm(rel, n)
+    for k in range(n):
+        rel[k] = rel[k] / dist if dist > 0 else (1.0 if k == 0 else 0.0)
+    if far:
+        for k in range(n):
+            out[k] = -delta * rel[k]
+        return
+    if not dist > delta:
+        for k in range(n):
+            out[k] = delta * rel[k]
+        return
+    ratio = delta / dist
+    perp = math.sqrt(min(max(1.0 - ratio * ratio, 0.0), 1.0))
+    if n == 2:
+        out[0] = delta * ratio * rel[0] + delta * perp * (-rel[1] * side)
+        out[1] = delta * ratio * rel[1] + delta * perp * (rel[0] * side)
+        return
+    first = abs(rel[0]) <= 0.9
+    dot = rel[0] if first else rel[1]
+    pn = 0.0
+    for k in range(n):
+        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
+        pk = ak - dot * rel[k]
+        pn += pk * pk
+    pn = math.sqrt(pn)
+    for k in range(n):
+        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
+        out[k] = delta * ratio * rel[k] + delta * perp * ((ak - dot * rel[k]) / pn * side)
+
+
+@_jit
+def noise_rows(u, n, rho, out):
+    """:func:`_ball_point` for each row of u (B, n_uniform) into out (B, n)."""
+    for b in range(u.shape[0]):
+        _ball_point(u[b], n, rho, out[b])
+
+
+@_jit
+def adversary_rows(rel, delta, far, side, out):
+    """:func:`_adversary_error` for each row of rel (B, n) (not modified) into out (B, n)."""
+    n = rel.shape[1]
+    tmp = np.empty(n)
+    for b in range(rel.shape[0]):
+        for k in range(n):
+            tmp[k] = rel[b, k]
+        _adversary_error(tmp, n, delta, far, side, out[b])
+
+
+@_inline
 def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp):
-    """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state."""
+    """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state.
+
+    ``tmp`` (3n + 2,) is scratch: one term's error, its uniforms, a relative position."""
     j = 1 - i
+    e = tmp[0:n]
+    ub = tmp[n : 2 * n + 2]
+    rel = tmp[2 * n + 2 : 3 * n + 2]
     for k in range(n):
         d[k] = 0.0
     for t in range(types.shape[1]):
@@ -200,69 +297,21 @@ def _measure_agent(i, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, 
             slot = (ptr - kdel[i, t]) % H
             for k in range(n):
                 d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
-        elif kind == T_NOISE and n == 2:  # polar: angle 2πU, radius ρ√U (uniform in the disc)
-            ang = 2 * math.pi * _next_uniform(state, b)
-            rad = fpar[i, t, 0] * math.sqrt(_next_uniform(state, b))
-            d[0] += c * (rad * math.cos(ang))
-            d[1] += c * (rad * math.sin(ang))
         elif kind == T_NOISE:
-            rho = fpar[i, t, 0]
-            m = 2 * ((n + 1) // 2)
-            for p in range(m // 2):
-                u1 = 1.0 - _next_uniform(state, b)
-                u2 = _next_uniform(state, b)
-                rad = math.sqrt(-2.0 * math.log(u1))
-                tmp[2 * p] = rad * math.cos(2 * math.pi * u2)
-                if 2 * p + 1 < n:
-                    tmp[2 * p + 1] = rad * math.sin(2 * math.pi * u2)
-            ur = _next_uniform(state, b)
-            nrm = _pnorm(tmp, n)
-            radius = ur ** (1.0 / n)
+            for k in range(n_uniform_of(n)):
+                ub[k] = _next_uniform(state, b)
+            _ball_point(ub, n, fpar[i, t, 0], e)
             for k in range(n):
-                if nrm > 0:
-                    dirk = tmp[k] / nrm
-                else:
-                    dirk = 1.0 if k == 0 else 0.0
-                d[k] += c * rho * (dirk * radius)
+                d[k] += c * e[k]
         elif kind == T_BIAS:
             for k in range(n):
                 d[k] += c * fpar[i, t, 2 + k]
         else:  # tangent / far adversary
-            delta = fpar[i, t, 0]
             for k in range(n):
-                tmp[k] = q[b, i, k] - q[b, j, k]
-            dist = _pnorm(tmp, n)
+                rel[k] = q[b, i, k] - q[b, j, k]
+            _adversary_error(rel, n, fpar[i, t, 0], kind == T_FAR, fpar[i, t, 1], e)
             for k in range(n):
-                tmp[k] = tmp[k] / dist if dist > 0 else (1.0 if k == 0 else 0.0)
-            if kind == T_FAR:
-                for k in range(n):
-                    d[k] += c * (-delta * tmp[k])
-            elif dist > delta:
-                ratio = delta / dist
-                side = fpar[i, t, 1]
-                if n == 2:
-                    p0, p1 = -tmp[1] * side, tmp[0] * side
-                    perp = math.sqrt(min(max(1.0 - ratio * ratio, 0.0), 1.0))
-                    d[0] += c * (delta * ratio * tmp[0] + delta * perp * p0)
-                    d[1] += c * (delta * ratio * tmp[1] + delta * perp * p1)
-                else:
-                    # Gram-Schmidt of the first axis (the second if e is along the first)
-                    first = abs(tmp[0]) <= 0.9
-                    dot = tmp[0] if first else tmp[1]
-                    pn = 0.0
-                    for k in range(n):
-                        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
-                        pk = ak - dot * tmp[k]
-                        pn += pk * pk
-                    pn = math.sqrt(pn)
-                    perp = math.sqrt(min(max(1.0 - ratio * ratio, 0.0), 1.0))
-                    for k in range(n):
-                        ak = (1.0 if k == 0 else 0.0) if first else (1.0 if k == 1 else 0.0)
-                        pk = (ak - dot * tmp[k]) / pn * side
-                        d[k] += c * (delta * ratio * tmp[k] + delta * perp * pk)
-            else:
-                for k in range(n):
-                    d[k] += c * (delta * tmp[k])
+                d[k] += c * e[k]
 
 
 @_inline
@@ -288,7 +337,7 @@ def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_me
     """Fresh measurements (both agents) for the listed scenes."""
     H, n = hist.shape[1], q.shape[2]
     d = np.empty(n)
-    tmp = np.empty(n + 2)
+    tmp = np.empty(3 * n + 2)
     for col in range(scenes.shape[0]):
         _measure_scene(scenes[col], q, v, hist, ptr, H, n, types, coef, kdel, fpar, state,
                        q_meas, err_norm, d, tmp)  # fmt: skip
@@ -395,6 +444,14 @@ def _law(x, n, mu_bar, r, h, R, ka, out):
     return min(_pnorm(out, n) / mu_bar, 1.0)
 
 
+@_jit
+def law_rows(x, mu_bar, r, h, R, ka, out):
+    """u^a of eq. (5) (:func:`_law`) for each row of x (M, n); parameters (M,)."""
+    n = x.shape[1]
+    for m in range(x.shape[0]):
+        _law(x[m], n, mu_bar[m], r[m], h[m], R[m], ka[m], out[m])
+
+
 def _step_impl(
     q, v, goal, hist, ptr, q_meas, err_norm, t, min_dist, state, actions,
     mu_bar, k_gain, Rdet, types, coef, kdel, fpar,
@@ -404,7 +461,7 @@ def _step_impl(
 ):  # fmt: skip
     """One policy step of every scene (see the module docstring); writes the outputs.
 
-    ``sc_vec`` (B, 8, n + 2) and ``sc_agent`` (B, 8, 2) are scratch space, so the loop
+    ``sc_vec`` (B, 8, 3n + 2) and ``sc_agent`` (B, 8, 2) are scratch space, so the loop
     allocates nothing.
     """
     B, n = q.shape[0], q.shape[2]

@@ -174,24 +174,6 @@ class Delay:
         return ctx.past_other(k) - ctx.q_other
 
 
-def _unit_ball(u: np.ndarray, n: int) -> np.ndarray:
-    """Map U[0,1) draws (B, 2*ceil(n/2) + 1) to points uniform in the open unit n-ball."""
-    m = 2 * ((n + 1) // 2)
-    u1 = 1.0 - u[:, 0:m:2]  # in (0, 1]
-    u2 = u[:, 1:m:2]
-    rad = np.sqrt(-2.0 * np.log(u1))
-    normals = np.empty((u.shape[0], m))
-    normals[:, 0::2] = rad * np.cos(2 * np.pi * u2)
-    normals[:, 1::2] = rad * np.sin(2 * np.pi * u2)
-    normals = normals[:, :n]
-    norm = np.linalg.norm(normals, axis=1, keepdims=True)
-    # A zero Gaussian vector has probability zero; give it a fixed direction, not NaN.
-    direction = np.where(norm > 0, normals / np.where(norm > 0, norm, 1.0), 0.0)
-    direction[:, 0] = np.where(norm[:, 0] > 0, direction[:, 0], 1.0)
-    radius = u[:, m] ** (1.0 / n)  # in [0, 1): the open ball
-    return direction * radius[:, None]
-
-
 @dataclass(frozen=True)
 class UniformNoise:
     """Noise uniform in the open ball of radius ``rho`` (Sec. V's ζ), fresh every substep.
@@ -211,15 +193,14 @@ class UniformNoise:
         return 0
 
     def n_uniform(self, n: int) -> int:
-        return 2 if n == 2 else 2 * ((n + 1) // 2) + 1
+        return 2 if n == 2 else 2 * ((n + 1) // 2) + 1  # polar in the plane, else Box-Muller
 
     def error(self, ctx: SensingContext) -> np.ndarray:
-        n = ctx.q_other.shape[1]
-        if n == 2:  # polar: angle 2πU₁, radius ρ√U₂ is uniform in the open disc
-            ang = 2 * np.pi * ctx.uniform[:, 0]
-            rad = self.rho * np.sqrt(ctx.uniform[:, 1])
-            return np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
-        return self.rho * _unit_ball(ctx.uniform, n)
+        from colav_env.kernels import noise_rows  # the same sampler the compiled core runs
+
+        out = np.empty_like(ctx.q_other, dtype=float)
+        noise_rows(np.ascontiguousarray(ctx.uniform, dtype=float), out.shape[1], self.rho, out)
+        return out
 
 
 @dataclass(frozen=True)
@@ -369,29 +350,12 @@ class TangentAdversary:
         return 0
 
     def error(self, ctx: SensingContext) -> np.ndarray:
-        rel = ctx.q_self - ctx.q_other
-        dist = np.linalg.norm(rel, axis=1, keepdims=True)
-        n = rel.shape[1]
-        e = np.where(dist > 0, rel / np.where(dist > 0, dist, 1.0), 0.0)
-        e[:, 0] = np.where(dist[:, 0] > 0, e[:, 0], 1.0)
-        if self.mode == "far":
-            return -self.radius * e
-        # p: Gram-Schmidt of the first axis (or the second if e is along the first)
-        a = np.zeros_like(e)
-        along_first = np.abs(e[:, 0]) > 0.9
-        a[:, 0] = ~along_first
-        if n > 1:
-            a[:, 1] = along_first
-        p = a - np.sum(a * e, axis=1, keepdims=True) * e
-        p /= np.linalg.norm(p, axis=1, keepdims=True)
-        if n == 2:  # a consistent rotation sense in the plane: p = e rotated by +90°
-            p = np.stack([-e[:, 1], e[:, 0]], axis=1)
-        p *= self.side
-        delta = self.radius
-        safe = dist > delta
-        ratio = np.where(safe, delta / np.where(safe, dist, 1.0), 1.0)
-        tangent = delta * ratio * e + delta * np.sqrt(np.clip(1.0 - ratio**2, 0.0, 1.0)) * p
-        return np.where(safe, tangent, delta * e)
+        from colav_env.kernels import adversary_rows  # the compiled core's own formula
+
+        rel = np.ascontiguousarray(ctx.q_self - ctx.q_other, dtype=float)
+        out = np.empty_like(rel)
+        adversary_rows(rel, self.radius, self.mode == "far", float(self.side), out)
+        return out
 
 
 def paper_sensing(n: int = 2) -> tuple[object, object]:

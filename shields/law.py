@@ -217,25 +217,20 @@ def avoidance_control(
     :param R: detection radius R_i [m], broadcastable to ``...``.
     :return: u_i^a [m/s²], shape ``(..., n)``.
     """
+    from colav_env.kernels import law_rows  # one implementation: the compiled core's
+
     q = np.asarray(q_hat_rel, dtype=float)
-    mu_bar, r, h, R = (np.asarray(x, dtype=float) for x in (mu_bar, r, h, R))
-    s, qs, t = _scaled_norm(q)
-    # Outer branch on s clipped to [h, R]: unchanged where selected (h <= s), exactly 0 for
-    # s >= R (the factor R² - s² vanishes), denominator >= (h² - r²)³ > 0 everywhere.
-    sc = np.clip(s, h, R)
-    s2c = sc * sc
-    outer_gain = k_a(mu_bar, r, h, R) * (R * R - s2c) / (s2c - r * r) ** 3
-    outer = outer_gain[..., np.newaxis] * q
-    # Inner branch: unit direction, with e_0 standing in at s = 0 (the documented convention).
-    # q / s is computed as qs / t (qs = q / max|q_k|, t >= 1 where q != 0): accurate even
-    # where the squares of q's components would be subnormal.
-    positive = t > 0
-    t_safe = np.where(positive, t, 1.0)
-    e0 = np.zeros(q.shape[-1])
-    e0[0] = 1.0
-    direction = np.where(positive[..., np.newaxis], qs / t_safe[..., np.newaxis], e0)
-    inner = _col(mu_bar) * direction
-    return np.where((s < h)[..., np.newaxis], inner, outer)
+    batch, n = q.shape[:-1], q.shape[-1]
+    params = [np.asarray(x, dtype=float) for x in (mu_bar, r, h, R)]
+    shape = np.broadcast_shapes(batch, *(p.shape for p in params))
+    if shape != batch:
+        raise ValueError(f"parameters of shapes {[p.shape for p in params]} do not broadcast "
+                         f"to the batch shape {batch} of q_hat_rel")  # fmt: skip
+    flat = [np.ascontiguousarray(np.broadcast_to(p, batch)).reshape(-1) for p in params]
+    ka = np.asarray(k_a(*flat), dtype=float)
+    out = np.empty((int(np.prod(batch, dtype=int)), n))
+    law_rows(np.ascontiguousarray(q).reshape(-1, n), *flat, ka, out)
+    return out.reshape(q.shape)
 
 
 def combined_control(
