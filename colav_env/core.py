@@ -198,16 +198,16 @@ class BatchedCore:
         """Seed scene b's stream alone."""
         self.rng_state[b] = K.seed_states([seed])[0]
 
-    def _draw_random_scenarios(self, scenes: list[int]) -> None:
+    def _draw_random_scenarios(self, scenes: np.ndarray, q: np.ndarray, goal: np.ndarray):
         """Starts and goals whose straight paths cross at a common point (so they interact),
-        into ``q`` and ``goal`` of ``scenes``; see :func:`colav_env.kernels.reset_random_kernel`.
+        into rows ``scenes`` of ``q`` and ``goal``; see
+        :func:`colav_env.kernels.reset_random_kernel`.
         """
         L = self.config.arena
         clearance = self._start_clearance()
         failed = K.reset_random_kernel(
-            np.asarray(scenes, dtype=np.int64), self.rng_state, L, clearance, self.q, self.goal,
-            12_800,
-        )  # fmt: skip
+            np.asarray(scenes, dtype=np.int64), self.rng_state, L, clearance, q, goal, 12_800
+        )
         if failed >= 0:
             raise RuntimeError(
                 f"could not draw a random scenario with starts and goals {clearance} m apart "
@@ -254,27 +254,39 @@ class BatchedCore:
                     stacklevel=3,
                 )
         fixed = bool(options) and bool({"q", "v", "goal"} & set(options))
-        if self.config.scenario == "random":
-            self._draw_random_scenarios(scenes)
-        for b in scenes:
-            if self.config.scenario == "paper":
-                q0 = np.array([np.full(n, -8.0), np.full(n, 8.0)])
-                g0 = q0[::-1].copy()
-            else:
-                q0, g0 = self.q[b].copy(), self.goal[b].copy()
-            v0 = np.zeros((N_AGENTS, n))
-            if fixed:
-                q0 = self._option(options, "q", q0)
-                v0 = self._option(options, "v", v0)
-                g0 = self._option(options, "goal", g0)
-            if fixed or self.config.scenario == "paper":
-                self._check_start(
-                    q0, v0, "reset options" if fixed else f"scenario {self.config.scenario!r}"
-                )
-            self.q[b], self.v[b], self.goal[b] = q0, v0, g0
-            self.hist[b] = q0  # at rest at the start before t = 0
-            self.t[b] = 0
-            self.min_dist[b] = np.linalg.norm(q0[0] - q0[1])
+        idx = np.asarray(scenes, dtype=np.int64)
+        if self.config.scenario == "random" and not fixed:  # the common case, vectorized
+            self._draw_random_scenarios(idx, self.q, self.goal)
+            self.v[idx] = 0.0
+        else:  # build and check every start first, so a bad one changes nothing
+            saved_rng = self.rng_state[idx].copy()
+            q_new, g_new = self.q.copy(), self.goal.copy()
+            try:
+                if self.config.scenario == "random":
+                    self._draw_random_scenarios(idx, q_new, g_new)
+                staged = []
+                for b in scenes:
+                    if self.config.scenario == "paper":
+                        q0 = np.array([np.full(n, -8.0), np.full(n, 8.0)])
+                        g0 = q0[::-1].copy()
+                    else:
+                        q0, g0 = q_new[b].copy(), g_new[b].copy()
+                    v0 = np.zeros((N_AGENTS, n))
+                    if fixed:
+                        q0 = self._option(options, "q", q0)
+                        v0 = self._option(options, "v", v0)
+                        g0 = self._option(options, "goal", g0)
+                    what = "reset options" if fixed else f"scenario {self.config.scenario!r}"
+                    self._check_start(q0, v0, what)
+                    staged.append((b, q0, v0, g0))
+            except ValueError:
+                self.rng_state[idx] = saved_rng
+                raise
+            for b, q0, v0, g0 in staged:
+                self.q[b], self.v[b], self.goal[b] = q0, v0, g0
+        self.hist[idx] = self.q[idx][:, None]  # at rest at the start before t = 0
+        self.t[idx] = 0
+        self.min_dist[idx] = np.linalg.norm(self.q[idx, 0] - self.q[idx, 1], axis=-1)
         if self._terms is not None and self.use_kernels:
             types, coef, kdel, fpar = self._terms
             K.measure_kernel(

@@ -367,3 +367,15 @@ def test_render_without_mode_returns_none():
     env = colav_v0.parallel_env()
     env.reset(seed=0)
     assert env.render() is None
+
+
+def test_bad_reset_leaves_state_and_stream_untouched():
+    env, twin = colav_v0.parallel_env(), colav_v0.parallel_env()
+    env.reset(seed=21)
+    twin.reset(seed=21)
+    with pytest.raises(ValueError, match="r_star"):
+        env.reset(options={"q": [[0.0, 0.0], [0.5, 0.0]]})
+    assert env.state().tobytes() == twin.state().tobytes()
+    env.reset()
+    twin.reset()  # the failed reset drew nothing from the stream
+    assert env.state().tobytes() == twin.state().tobytes()
