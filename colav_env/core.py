@@ -34,7 +34,7 @@ import numpy as np
 
 from colav_env import kernels as K
 from colav_env.config import EnvConfig
-from colav_env.dynamics import action_to_objective, damped_objective, zoh_step
+from colav_env.dynamics import damped_objective
 from colav_env.sensing import SensingContext
 
 __all__ = ["Controller", "DampedController", "BatchedCore", "StepOutput", "obs_dim"]
@@ -133,7 +133,6 @@ class BatchedCore:
         self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
         self.min_dist = np.full(B, np.finfo(float).max)  # finite (the kernels assume it)
         self.rng_state = K.seed_states([None] * B)
-        self._id = np.eye(N_AGENTS)
         try:
             progs = [K.compile_sensing(m, n, self.h) for m in self.models]
             self._terms = K.pack_terms(progs, n)
@@ -344,70 +343,54 @@ class BatchedCore:
             self._sc_vec, self._sc_agent, parallel=self.B >= 64,
         )  # fmt: skip
         self.ptr = (self.ptr + self.substeps) % self.H
+        return self._outputs()
+
+    def _step_numpy(self, actions: np.ndarray) -> StepOutput:
+        """The NumPy path of :meth:`step`: the user-defined sensing models and controller run
+        through their Python protocols at every substep; the objective map, the integrator,
+        rewards, infos and observations are the compiled core's own (``kernels.*_rows``)."""
+        cfg = self.config
+        B, S, h = self.B, self.substeps, self.h
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        u_o = np.empty((B, N_AGENTS, self.n))
+        goal_before = np.empty((B, N_AGENTS))
+        K.begin_rows(self.q, self.goal, actions, self.mu_bar, u_o, goal_before)
+        U = self._draw(range(B), S)
+        step_min = np.full(B, 1e300)
+        active = np.zeros((B, N_AGENTS))
+        avoid = np.zeros((B, N_AGENTS))
+        conflict = np.zeros((B, N_AGENTS))
+        detected = self.detected()
+        for s in range(S):
+            q_hat_rel = self.q - self.q_meas
+            u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
+            self.ptr = (self.ptr + 1) % self.H
+            K.advance_rows(self.q, self.v, np.ascontiguousarray(u, dtype=np.float64), self.hist,
+                           self.ptr, h)  # fmt: skip
+            self._measure(slice(None), U[s])
+            dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
+            detected = dist[:, None] <= self.R[None, :]
+            np.minimum(step_min, dist, out=step_min)
+            active += frac > 0
+            np.maximum(avoid, np.minimum(frac, 1.0), out=avoid)
+            conflict = np.maximum(conflict, conf)
+        K.finish_rows(
+            self.q, self.v, self.goal, self.q_meas, self.err_norm, self.t, self.min_dist,
+            actions, self.R, step_min, active, avoid, conflict, goal_before, S,
+            self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
+            cfg.terminate_on_success, cfg.max_cycles, self._w,
+            self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
+        )  # fmt: skip
+        return self._outputs()
+
+    def _outputs(self) -> StepOutput:
+        """Copies of the step's output buffers (the next step overwrites them)."""
         info_arr = self._out_info.copy()
         info = {k: info_arr[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
         return StepOutput(
             self._out_obs.copy(), self._out_reward.copy(), self._out_term.copy(),
             self._out_trunc.copy(), info,
         )  # fmt: skip
-
-    def _step_numpy(self, actions: np.ndarray) -> StepOutput:
-        """The NumPy path of :meth:`step` (user-defined sensing models or controllers)."""
-        cfg = self.config
-        B, S, h = self.B, self.substeps, self.h
-        u_o = action_to_objective(actions, self.mu_bar)
-        goal_before = np.linalg.norm(self.goal - self.q, axis=-1)
-        U = self._draw(range(B), S)
-        step_min = np.full(B, np.inf)
-        active = np.zeros((B, N_AGENTS))
-        avoid = np.zeros((B, N_AGENTS))
-        conflict = np.zeros((B, N_AGENTS), dtype=bool)
-        detected = self.detected()
-        for s in range(S):
-            q_hat_rel = self.q - self.q_meas
-            u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
-            zoh_step(self.q, self.v, u, h)
-            self.ptr = (self.ptr + 1) % self.H
-            self.hist[:, self.ptr] = self.q
-            self._measure(slice(None), U[s])
-            dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
-            detected = dist[:, None] <= self.R[None, :]
-            np.minimum(step_min, dist, out=step_min)
-            active += frac > 0
-            np.maximum(avoid, frac, out=avoid)
-            conflict |= conf
-        self.t += 1
-        np.minimum(self.min_dist, step_min, out=self.min_dist)
-
-        w = cfg.reward
-        goal_after = np.linalg.norm(self.goal - self.q, axis=-1)
-        speed = np.linalg.norm(self.v, axis=-1)
-        at_goal = (goal_after <= cfg.goal_tolerance) & (speed <= cfg.speed_tolerance)
-        success = at_goal.all(axis=1)
-        collision = step_min <= self.r_star
-        reward = (
-            w.progress * (goal_before - goal_after)
-            + w.success * success[:, None]
-            - w.collision * collision[:, None]
-            - w.effort * np.sum(actions**2, axis=-1)
-            - w.time
-        )
-        terminated = (success & cfg.terminate_on_success) | collision
-        truncated = (self.t >= cfg.max_cycles) & ~terminated
-        info = {
-            "distance": np.repeat(dist[:, None], N_AGENTS, axis=1),
-            "min_distance": np.repeat(self.min_dist[:, None], N_AGENTS, axis=1),
-            "measured_distance": np.linalg.norm(self.q - self.q_meas, axis=-1),
-            "collision": np.repeat(collision[:, None], N_AGENTS, axis=1).astype(float),
-            "cost": np.repeat((step_min <= self.r)[:, None], N_AGENTS, axis=1).astype(float),
-            "detected": detected.astype(float),
-            "at_goal": at_goal.astype(float),
-            "success": np.repeat(success[:, None], N_AGENTS, axis=1).astype(float),
-            "shield_active": active / S,
-            "avoidance": avoid,
-            "in_conflict": conflict.astype(float),
-        }
-        return StepOutput(self.observations(), reward, terminated, truncated, info)
 
     # ------------------------------------------------------------------ views
     def reset_info(self) -> dict[str, np.ndarray]:
@@ -434,14 +417,8 @@ class BatchedCore:
 
     def observations(self) -> np.ndarray:
         """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""
-        n = self.n
-        det = self.detected()
-        obs = np.empty((self.B, N_AGENTS, obs_dim(n)), dtype=np.float32)
-        obs[..., 0:n] = self.goal - self.q
-        obs[..., n : 2 * n] = self.v
-        obs[..., 2 * n : 3 * n] = np.where(det[..., None], self.q_meas - self.q, 0.0)
-        obs[..., 3 * n] = det
-        obs[..., 3 * n + 1 :] = self._id
+        obs = np.empty((self.B, N_AGENTS, obs_dim(self.n)), dtype=np.float32)
+        K.observations_rows(self.q, self.v, self.goal, self.q_meas, self.R, obs)
         return obs
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,7 @@
-"""Pure functions of the double-integrator dynamics (eq. 1) and the action map.
+"""The action map and the damped objective, as array functions.
+
+The integrator of eq. (1) itself lives in the compiled core (``kernels._advance_scene``:
+``q ← q + v h + ½ u h²``, ``v ← v + u h``, exact for a control held over the substep).
 
 Shapes: vectors are (..., n) with a leading batch ``...`` (the core uses (B, N, n));
 per-agent parameters broadcast against ``...``, e.g. shape (N,) against (B, N) — the same
@@ -9,29 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["zoh_step", "action_to_objective", "damped_objective", "V_TINY"]
+from colav_env.kernels import V_TINY, objective_rows
 
-#: Velocity components below this [m/s] are set to exactly 0 after each step. The damping
-#: of eq. (2) decays a resting agent's velocity geometrically; without this it reaches
-#: subnormal floats, where every arithmetic operation becomes ~100x slower. 1e-150 keeps
-#: squares normal and is physically zero (a metre in 3e142 years).
-V_TINY = 1e-150
-
-
-def zoh_step(q: np.ndarray, v: np.ndarray, u: np.ndarray, h: float) -> None:
-    """Exact zero-order-hold step of q̈ = u (eq. 1) over ``h`` seconds, in place.
-
-    ``q ← q + v h + ½ u h²``, ``v ← v + u h``; exact because u is constant over the step.
-    Velocity components below :data:`V_TINY` are then set to 0 (see there).
-
-    :param q: positions (..., n) [m], updated in place
-    :param v: velocities (..., n) [m/s], updated in place
-    :param u: controls (..., n) [m/s²]
-    :param h: step [s]
-    """
-    q += v * h + (0.5 * h * h) * u
-    v += u * h
-    v[np.abs(v) < V_TINY] = 0.0
+__all__ = ["action_to_objective", "damped_objective", "V_TINY"]
 
 
 def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray:
@@ -45,10 +28,11 @@ def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray
     :return: u^o (..., n) [m/s²]
     """
     a = np.asarray(a, dtype=float)
-    # ‖a‖ as m‖a/m‖ (m = max|a_k|): no overflow for huge finite actions
-    m = np.max(np.abs(a), axis=-1, keepdims=True)
-    norm = m * np.linalg.norm(a / np.where(m > 0, m, 1.0), axis=-1, keepdims=True)
-    return np.asarray(mu_bar, dtype=float)[..., None] * a / np.maximum(1.0, norm)
+    batch, n = a.shape[:-1], a.shape[-1]
+    mu = np.ascontiguousarray(np.broadcast_to(np.asarray(mu_bar, dtype=float), batch))
+    out = np.empty((int(np.prod(batch, dtype=int)), n))
+    objective_rows(np.ascontiguousarray(a).reshape(-1, n), mu.reshape(-1), out)  # the core's
+    return out.reshape(a.shape)
 
 
 def damped_objective(u_o: np.ndarray, v: np.ndarray, k: np.ndarray | float) -> np.ndarray:

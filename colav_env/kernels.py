@@ -27,7 +27,6 @@ import numba as nb
 import numpy as np
 
 from colav_env import sensing as S
-from colav_env.dynamics import V_TINY
 
 __all__ = [
     "NotCompilable",
@@ -62,6 +61,12 @@ INFO_COLUMNS = (
     "in_conflict",
 )
 T_DELAY, T_NOISE, T_BIAS, T_TANGENT, T_FAR = 0, 1, 2, 3, 4
+
+#: Velocity components below this [m/s] are set to exactly 0 after each substep. The
+#: damping of eq. (2) decays a resting agent's velocity geometrically; without this it
+#: reaches subnormal floats, where every arithmetic operation becomes ~100x slower. 1e-150
+#: keeps squares normal and is physically zero (a metre in 3e142 years).
+V_TINY = 1e-150
 MAX_TERMS = 8
 
 
@@ -452,6 +457,119 @@ def law_rows(x, mu_bar, r, h, R, ka, out):
         _law(x[m], n, mu_bar[m], r[m], h[m], R[m], ka[m], out[m])
 
 
+@_jit
+def _objective(a, mu_bar, n, out):
+    """u^o = μ̄ a / max(1, ‖a‖) (the action map of eq. 2's objective) into out (n,)."""
+    an = max(1.0, _norm(a, n))
+    for k in range(n):
+        out[k] = mu_bar * a[k] / an
+
+
+@_inline
+def _begin_scene(b, q, goal, actions, mu_bar, n, uo, g_before, rel):
+    """Objective controls of both agents into uo (2, n) and the distances to goal before the
+    step into g_before (2,)."""
+    for i in range(2):
+        _objective(actions[b, i], mu_bar[i], n, uo[i])
+        for k in range(n):
+            rel[k] = goal[b, i, k] - q[b, i, k]
+        g_before[i] = _pnorm(rel, n)
+
+
+@_jit
+def objective_rows(a, mu_bar, out):
+    """:func:`_objective` for each row of a (M, n) with μ̄ (M,) into out (M, n)."""
+    for m in range(a.shape[0]):
+        _objective(a[m], mu_bar[m], a.shape[1], out[m])
+
+
+@_inline
+def _advance_scene(b, q, v, u, hist, slot, hsub, n):
+    """Exact ZOH step of eq. (1) for both agents under u (2, n), velocities below V_TINY set
+    to 0 (no subnormals), and the new positions written to history slot ``slot``."""
+    for i in range(2):
+        for k in range(n):
+            q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
+            v[b, i, k] += u[i, k] * hsub
+            if abs(v[b, i, k]) < V_TINY:
+                v[b, i, k] = 0.0
+            hist[b, slot, i, k] = q[b, i, k]
+
+
+@_jit
+def _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel):
+    """The observations of scene b (layout of :class:`colav_env.ColavParallelEnv`)."""
+    for k in range(n):
+        rel[k] = q[b, 0, k] - q[b, 1, k]
+    dist = _pnorm(rel, n)
+    for i in range(2):
+        det = dist <= Rdet[i]
+        for k in range(n):
+            obs[b, i, k] = goal[b, i, k] - q[b, i, k]
+            obs[b, i, n + k] = v[b, i, k]
+            obs[b, i, 2 * n + k] = (q_meas[b, i, k] - q[b, i, k]) if det else 0.0
+        obs[b, i, 3 * n] = 1.0 if det else 0.0
+        obs[b, i, 3 * n + 1] = 1.0 if i == 0 else 0.0
+        obs[b, i, 3 * n + 2] = 1.0 if i == 1 else 0.0
+
+
+@_jit
+def _finish_scene(
+    b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
+    step_min, active, avoid, conflict, g_before, S,
+    r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
+    obs, reward, terminated, truncated, info, rel, tmp, at_goal, g_after,
+):  # fmt: skip
+    """End of a policy step of scene b: counters, rewards, episode end, infos, observations.
+
+    ``step_min`` is the minimum true distance over the step's substeps; ``active`` (2,) the
+    number of substeps with u^a ≠ 0, ``avoid`` (2,) the max ‖u^a‖/μ̄, ``conflict`` (2,) 1 if
+    the perceived distance was inside h_i."""
+    _err_norms(b, q, q_meas, err_norm, n, tmp)
+    t[b] += 1
+    min_dist[b] = min(min_dist[b], step_min)
+    both = True
+    for i in range(2):
+        for k in range(n):
+            rel[k] = goal[b, i, k] - q[b, i, k]
+        g_after[i] = _pnorm(rel, n)
+        sp = _pnorm(v[b, i], n)
+        at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
+        both = both and at_goal[i] == 1.0
+    collision = step_min <= r_star
+    term = (both and term_on_success) or collision
+    terminated[b] = term
+    truncated[b] = (t[b] >= max_cycles) and not term
+    for k in range(n):
+        rel[k] = q[b, 0, k] - q[b, 1, k]
+    dist_end = _pnorm(rel, n)
+    for i in range(2):
+        asq = 0.0
+        for k in range(n):
+            asq += actions[b, i, k] * actions[b, i, k]
+        reward[b, i] = (
+            w[0] * (g_before[i] - g_after[i])
+            + w[1] * (1.0 if both else 0.0)
+            - w[2] * (1.0 if collision else 0.0)
+            - w[3] * asq
+            - w[4]
+        )
+        for k in range(n):
+            tmp[k] = q[b, i, k] - q_meas[b, i, k]
+        info[b, i, 0] = dist_end
+        info[b, i, 1] = min_dist[b]
+        info[b, i, 2] = _pnorm(tmp, n)
+        info[b, i, 3] = 1.0 if collision else 0.0
+        info[b, i, 4] = 1.0 if step_min <= r_cost else 0.0
+        info[b, i, 5] = 1.0 if dist_end <= Rdet[i] else 0.0
+        info[b, i, 6] = at_goal[i]
+        info[b, i, 7] = 1.0 if both else 0.0
+        info[b, i, 8] = active[i] / S
+        info[b, i, 9] = avoid[i]
+        info[b, i, 10] = conflict[i]
+    _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
+
+
 def _step_impl(
     q, v, goal, hist, ptr, q_meas, err_norm, t, min_dist, state, actions,
     mu_bar, k_gain, Rdet, types, coef, kdel, fpar,
@@ -478,18 +596,11 @@ def _step_impl(
         avoid = sc_agent[b, 2]
         conflict = sc_agent[b, 3]
         g_before = sc_agent[b, 4]
-        at_goal = sc_agent[b, 5]
-        g_after = sc_agent[b, 6]
         for i in range(2):
             active[i] = 0.0
             avoid[i] = 0.0
             conflict[i] = 0.0
-        for i in range(2):
-            an = max(1.0, _norm(actions[b, i], n))
-            for k in range(n):
-                uo[i, k] = mu_bar[i] * actions[b, i, k] / an
-                rel[k] = goal[b, i, k] - q[b, i, k]
-            g_before[i] = _pnorm(rel, n)
+        _begin_scene(b, q, goal, actions, mu_bar, n, uo, g_before, rel)
         step_min = 1e300  # finite: the kernel assumes no inf operands
         for k in range(n):
             rel[k] = q[b, 0, k] - q[b, 1, k]
@@ -509,16 +620,8 @@ def _step_impl(
                 factor = max(1.0 - frac[i], 0.0)
                 for k in range(n):
                     u[i, k] = factor * uo[i, k] + ua[k] - k_gain[i] * v[b, i, k]
-            for i in range(2):
-                for k in range(n):
-                    q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
-                    v[b, i, k] += u[i, k] * hsub
-                    if abs(v[b, i, k]) < V_TINY:  # no subnormals (colav_env.dynamics.V_TINY)
-                        v[b, i, k] = 0.0
             slot = (ptr + sub + 1) % H
-            for i in range(2):
-                for k in range(n):
-                    hist[b, slot, i, k] = q[b, i, k]
+            _advance_scene(b, q, v, u, hist, slot, hsub, n)
             _measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, state, q_meas,
                            err_norm, d, tmp)  # fmt: skip
             for k in range(n):
@@ -529,56 +632,60 @@ def _step_impl(
                 if frac[i] > 0:
                     active[i] += 1.0
                 avoid[i] = max(avoid[i], min(frac[i], 1.0))
-        _err_norms(b, q, q_meas, err_norm, n, tmp)
-        t[b] += 1
-        min_dist[b] = min(min_dist[b], step_min)
-        both = True
-        for i in range(2):
-            for k in range(n):
-                rel[k] = goal[b, i, k] - q[b, i, k]
-            g_after[i] = _pnorm(rel, n)
-            sp = _pnorm(v[b, i], n)
-            at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
-            both = both and at_goal[i] == 1.0
-        collision = step_min <= r_star
-        term = (both and term_on_success) or collision
-        terminated[b] = term
-        truncated[b] = (t[b] >= max_cycles) and not term
-        for k in range(n):
-            rel[k] = q[b, 0, k] - q[b, 1, k]
-        dist_end = _pnorm(rel, n)
-        for i in range(2):
-            asq = 0.0
-            for k in range(n):
-                asq += actions[b, i, k] * actions[b, i, k]
-            reward[b, i] = (
-                w[0] * (g_before[i] - g_after[i])
-                + w[1] * (1.0 if both else 0.0)
-                - w[2] * (1.0 if collision else 0.0)
-                - w[3] * asq
-                - w[4]
-            )
-            for k in range(n):
-                tmp[k] = q[b, i, k] - q_meas[b, i, k]
-            info[b, i, 0] = dist_end
-            info[b, i, 1] = min_dist[b]
-            info[b, i, 2] = _pnorm(tmp, n)
-            info[b, i, 3] = 1.0 if collision else 0.0
-            info[b, i, 4] = 1.0 if step_min <= r_cost else 0.0
-            info[b, i, 5] = 1.0 if dist_end <= Rdet[i] else 0.0
-            info[b, i, 6] = at_goal[i]
-            info[b, i, 7] = 1.0 if both else 0.0
-            info[b, i, 8] = active[i] / S
-            info[b, i, 9] = avoid[i]
-            info[b, i, 10] = conflict[i]
-            det = dist_end <= Rdet[i]
-            for k in range(n):
-                obs[b, i, k] = goal[b, i, k] - q[b, i, k]
-                obs[b, i, n + k] = v[b, i, k]
-                obs[b, i, 2 * n + k] = (q_meas[b, i, k] - q[b, i, k]) if det else 0.0
-            obs[b, i, 3 * n] = 1.0 if det else 0.0
-            obs[b, i, 3 * n + 1] = 1.0 if i == 0 else 0.0
-            obs[b, i, 3 * n + 2] = 1.0 if i == 1 else 0.0
+        _finish_scene(
+            b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
+            step_min, active, avoid, conflict, g_before, S,
+            r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
+            obs, reward, terminated, truncated, info, rel, tmp, sc_agent[b, 5], sc_agent[b, 6],
+        )  # fmt: skip
+
+
+# ---- the same pieces row by row, for the NumPy path (user-defined models or controllers)
+@_jit
+def begin_rows(q, goal, actions, mu_bar, uo, g_before):
+    """:func:`_begin_scene` for every scene: uo (B, 2, n), g_before (B, 2)."""
+    n = q.shape[2]
+    rel = np.empty(n)
+    for b in range(q.shape[0]):
+        _begin_scene(b, q, goal, actions, mu_bar, n, uo[b], g_before[b], rel)
+
+
+@_jit
+def advance_rows(q, v, u, hist, slot, hsub):
+    """:func:`_advance_scene` for every scene under u (B, 2, n)."""
+    for b in range(q.shape[0]):
+        _advance_scene(b, q, v, u[b], hist, slot, hsub, q.shape[2])
+
+
+@_jit
+def finish_rows(
+    q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet,
+    step_min, active, avoid, conflict, g_before, S,
+    r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
+    obs, reward, terminated, truncated, info,
+):  # fmt: skip
+    """:func:`_finish_scene` for every scene; step_min (B,), the others (B, 2)."""
+    n = q.shape[2]
+    rel = np.empty(n)
+    tmp = np.empty(3 * n + 2)
+    at_goal = np.empty(2)
+    g_after = np.empty(2)
+    for b in range(q.shape[0]):
+        _finish_scene(
+            b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
+            step_min[b], active[b], avoid[b], conflict[b], g_before[b], S,
+            r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
+            obs, reward, terminated, truncated, info, rel, tmp, at_goal, g_after,
+        )  # fmt: skip
+
+
+@_jit
+def observations_rows(q, v, goal, q_meas, Rdet, obs):
+    """:func:`_obs_scene` for every scene into obs (B, 2, 3n + 3) float32."""
+    n = q.shape[2]
+    rel = np.empty(n)
+    for b in range(q.shape[0]):
+        _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
 
 
 # The state is finite by construction (actions are validated, every division is guarded), so
