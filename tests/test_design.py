@@ -230,21 +230,17 @@ def test_array_inputs_match_tuple_inputs():
     assert all(isinstance(x, float) for x in a.theta + a.r_bar + a.mu)
 
 
-def test_first_crossing_when_feasible_set_is_not_an_interval(monkeypatch):
-    """The solver returns the smallest feasible θ even if (10)'s feasible set has islands."""
-
-    def islands(theta, **_):  # feasible on [0.2, 0.3] and [0.5, ub): minimal θ is 0.2
-        t = np.asarray(theta, dtype=float)
-        return (t - 0.2) * (t - 0.3) * (t - 0.5)
-
-    def one_island(theta, **_):  # feasible only on [0.2, 0.3]; negative at both ends
-        t = np.asarray(theta, dtype=float)
-        return -(t - 0.2) * (t - 0.3)
-
-    for fake in (islands, one_island):
-        monkeypatch.setattr(sd, "condition_10_slack", fake)
-        d = design(**PAPER, r=PAPER_R)
-        assert d.theta == pytest.approx((0.2, 0.2), abs=1e-10)
+def test_narrow_feasible_window_is_found():
+    """Regression: the feasible θ window (and r interval) here is narrower than any grid; an
+    exact search finds r ≈ 1.907 (the old grid solver said infeasible)."""
+    spec = dict(mu=(46.7, 74.9), eta=(4.18, 4.3), delta=(0.22, 1.52), R=(3.255, 5.35),
+                r_star=1.0, eps=0.01)  # fmt: skip
+    d = design(**spec)
+    assert d.r == pytest.approx(1.9075, abs=2e-3)
+    assert d.r_bar[0] < 3.255 - 0.22
+    assert min(d.slack_10) >= 0
+    hand = design(**spec, r=1.907)  # the hand-found design is accepted too
+    assert hand.theta[1] == pytest.approx(0.655, abs=1e-3)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -27,15 +27,21 @@ the printed (10) is exactly (6) >= 0. (The intermediate display (8) has two typo
 and ``cos φ̄(t_f)`` in its second term -- but the expansion that follows it, and (6), are right.)
 :func:`condition_10_slack` evaluates ``slack_i`` [1/s].
 
-At θ → 0 the slack is ``-r_ε (k² + ω²)/(k S) < 0``, so θ_i = 0 never satisfies (10); the
-smallest admissible θ_i is the first zero crossing of the slack in θ. The slack need not be
-monotone in θ (``A_i`` can be negative), so the solver scans a fine grid in θ and refines the
-first crossing with :func:`scipy.optimize.brentq`. (A random search over 2·10⁵ parameter sets
-found no case where the feasible θ set is not an interval, but the solver does not rely on it.)
+At θ → 0 the slack is ``-r_ε (k² + ω²)/(k S) < 0``, so θ_i = 0 never satisfies (10). The
+bound (6) is non-decreasing in Lemma 4.1's window δ_i (its δ-derivative is
+``e^{-kδ}(1 + cos(c δ + φ)) >= 0``, ``docs/sampled_data.md``), so the admissible θ_i form an
+interval [θ_min, θ_max): the solver decides feasibility at θ_max and bisects to θ_min to the
+last bit — an exact search, never a grid.
+
+**Sampled data.** ``design(..., hold=h)`` replaces (10) by the sampled-data condition (S1) of
+``docs/sampled_data.md`` (:mod:`shields.design.sampled`): the law evaluated every h seconds
+and held in between keeps the true distance > r + ε at all times. ``speed_margin`` asks the
+worst-case separating speed at r_ε to exceed a margin [m/s].
 
 **Objective.** With ``r=None`` the solver minimises the largest conflict radius,
 ``max(r̄_1, r̄_2)``, over r (θ_i minimal for (10) at each r), by a grid scan over the admissible
-r interval refined with :func:`scipy.optimize.minimize_scalar` (bounded). Why minimax: the paper
+r interval (completed with every r where an agent's solvability changes, found by bisection)
+refined with :func:`scipy.optimize.minimize_scalar` (bounded). Why minimax: the paper
 "minimises the conflict radii" without saying how; among the candidates, only this one
 reproduces its reported r = 2.33 m when evaluated the way its numbers are reported (r on a
 0.01 m grid, θ_i rounded *up* to 0.01 rad): ``max r̄`` over that grid is smallest at r = 2.33
@@ -65,7 +71,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import minimize_scalar
+
+from shields.design.sampled import certified_slack, minimal_window
 
 __all__ = [
     "Design",
@@ -86,12 +94,9 @@ OBJECTIVE_MINIMAX = (
     "R_i - Delta_i, theta_i = the smallest theta satisfying (10) at that r"
 )
 
-# Grid sizes: theta grid per r for locating the first crossing of (10); r grid for the
-# global scan before the bounded refinement. Both are only brackets for exact root-finding
-# / minimisation, so modest sizes suffice.
-_N_THETA = 2048
+# r grid for the global scan before the bounded refinement of the objective (θ_i(r) itself
+# is exact at every r).
 _N_R = 400
-_XTOL = 1e-13
 
 
 class InfeasibleDesignError(ValueError):
@@ -155,47 +160,42 @@ def condition_10_slack(
     return rhs - lhs
 
 
-def _first_crossing_grid(
-    r_eps: Array, *, k: float, eta_sum: float, delta: float
-) -> tuple[Array, Array, Array]:
-    """Bracket the smallest θ satisfying (10) for each r_ε on a θ grid (vectorized).
+def _theta_min_rows(
+    r_eps: Array, *, k: float, eta_sum: float, delta: float, hold: float, target: float
+) -> Array:
+    """The smallest θ satisfying Lemma 4.1's condition at each r_ε (shape (M,)); NaN where
+    no θ in (0, asin(√(r_ε² − Δ²)/r_ε)) does.
 
-    :param r_eps: r_ε values [m], shape ``(M,)``, each > ``delta``.
-    :return: ``(lo, hi, ub)``, each shape ``(M,)``: the slack is < 0 at ``lo`` and >= 0 at
-        ``hi`` (NaN where no grid point in (0, ub) satisfies (10)); ``ub`` is the θ bound.
+    The condition is "the certified lower bound on β_ij/(μ̄_i ‖q_ij‖) at the first contact
+    with r_ε exceeds ``target``" (:func:`shields.design.sampled.certified_slack`): for
+    ``hold == 0`` that is (6) > target, i.e. (10) when target = 0; for ``hold > 0`` the
+    sampled-data bound (S1) of ``docs/sampled_data.md``. Both are non-decreasing in θ, so
+    the search is exact (feasibility decided at the upper end of the θ interval, then
+    bisection), never a grid.
     """
-    ub = theta_upper_bound(r_eps, delta)  # (M,)
-    frac = np.arange(1, _N_THETA) / _N_THETA  # (T,) strictly inside (0, 1)
-    theta = ub[:, None] * frac[None, :]  # (M, T)
-    ok = condition_10_slack(theta, r_eps=r_eps[:, None], k=k, eta_sum=eta_sum, delta=delta) >= 0
-    found = ok.any(axis=1)
-    j = np.argmax(ok, axis=1)  # first True (0 if none)
-    rows = np.arange(r_eps.size)
-    hi = np.where(found, theta[rows, j], np.nan)
-    # The slack at θ = 0 is -r_ε (k² + ω²)/(k S) < 0, so θ = 0 brackets from below.
-    lo = np.where(found, np.where(j > 0, theta[rows, j - 1], 0.0), np.nan)
-    return lo, hi, ub
+    r_eps = np.asarray(r_eps, dtype=float)
+    c = eta_sum / r_eps
+    phi = np.arcsin(delta / r_eps)
+    ub = theta_upper_bound(r_eps, delta)
+    window = minimal_window(target=target, k=k, c=c, phi=phi, hold=hold, delta_max=ub / c)
+    theta = window * c
+    if hold == 0.0:  # the printed (10) must hold on the stored θ too, despite rounding
+        for _ in range(64):
+            bad = condition_10_slack(theta, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta) < 0
+            if not np.any(bad):
+                break
+            theta = np.where(bad, np.nextafter(theta, np.inf), theta)
+    return np.where(theta < ub, theta, np.nan)
 
 
-def _refine_crossing(
-    lo: float, hi: float, *, r_eps: float, k: float, eta_sum: float, delta: float
-) -> float:
-    """Smallest θ in ``[lo, hi]`` with slack >= 0, to ~1e-13 rad, on the feasible side."""
-
-    def f(t: float) -> float:
-        return float(condition_10_slack(t, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta))
-
-    if f(hi) == 0.0 or lo == hi:
-        return hi
-    root = brentq(f, lo, hi, xtol=_XTOL, rtol=4 * np.finfo(float).eps)
-    # brentq may stop a hair on the infeasible side; step right until (10) holds.
-    step = max(_XTOL, abs(root) * 4 * np.finfo(float).eps)
-    for _ in range(60):
-        if f(root) >= 0.0:
-            return min(root, hi)
-        root += step
-        step *= 2.0
-    return hi  # hi satisfies (10) by construction
+def _minimal_theta(
+    r_eps: float, *, k: float, eta_sum: float, delta: float, hold: float = 0.0, target: float = 0.0
+) -> float | None:
+    """:func:`_theta_min_rows` for one r_ε: the smallest admissible θ, or None."""
+    t = _theta_min_rows(
+        np.array([r_eps]), k=k, eta_sum=eta_sum, delta=delta, hold=hold, target=target
+    )[0]
+    return None if np.isnan(t) else float(t)
 
 
 def _ceil_to_step(x: float, step: float) -> float:
@@ -280,12 +280,19 @@ class Design:
     eps: float
     r_star: float
     objective: str
+    hold: float = 0.0
+    speed_margin: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("theta", "r_bar", "h", "k", "eta", "mu", "delta", "R"):
             object.__setattr__(self, name, _as_pair(name, getattr(self, name)))
-        for name in ("r", "eps", "r_star"):
+        for name in ("r", "eps", "r_star", "hold", "speed_margin"):
             object.__setattr__(self, name, _as_scalar(name, getattr(self, name)))
+        if self.hold < 0 or self.speed_margin < 0:
+            raise ValueError(
+                f"hold and speed_margin must be >= 0, got hold={self.hold}, "
+                f"speed_margin={self.speed_margin}"
+            )
         if not isinstance(self.objective, str):
             raise ValueError(f"objective must be a str, got {self.objective!r}")
         _check_inputs(
@@ -332,6 +339,42 @@ class Design:
             delta=np.asarray(self.delta),
         )
         return (float(s[0]), float(s[1]))
+
+    def separation_speed(self, hold: float | None = None) -> Pair:
+        """Certified worst-case β_ij/‖q_ij‖ [m/s] per agent when the distance first reaches
+        r_ε, with the law held for ``hold`` seconds (default: the design's own hold).
+
+        Positive for both agents ⟺ the guarantee ‖q_1 − q_2‖ > r_ε holds at that hold
+        (``docs/sampled_data.md``); the design keeps it above ``speed_margin``.
+        """
+        hold = self.hold if hold is None else _as_scalar("hold", hold)
+        s = lemma_slack(
+            np.asarray(self.theta),
+            r_eps=self.r_eps,
+            k=np.asarray(self.k),
+            eta_sum=self.eta[0] + self.eta[1],
+            delta=np.asarray(self.delta),
+            hold=hold,
+        )
+        mb = self.mu_bar
+        return (float(mb[0] * s[0]), float(mb[1] * s[1]))
+
+    def covers_hold(self, hold: float) -> list[str]:
+        """Why this design does not guarantee safety at ``hold`` [s] (empty if it does):
+        k_i h <= 1 and a positive :meth:`separation_speed` at that hold."""
+        out = []
+        for i in range(2):
+            if self.k[i] * hold > 1.0:
+                out.append(f"k_{i + 1} * h = {self.k[i] * hold:.6g} > 1 (Lemma 3.1)")
+        if not out:
+            sep = self.separation_speed(hold)
+            for i in range(2):
+                if not sep[i] > 0.0:
+                    out.append(
+                        f"agent {i + 1}'s certified separating speed at r_eps is "
+                        f"{sep[i]:.4g} m/s <= 0"
+                    )
+        return out
 
     # ---- checks ----------------------------------------------------------------------------
 
@@ -394,7 +437,22 @@ class Design:
                 raise InfeasibleDesignError(
                     f"stored h_{n} = {self.h[i]:.12g} m != r_bar_{n} + Delta_{n} = {h:.12g} m"
                 )
-        slack = self.slack_10
+        for i in range(2):
+            if self.k[i] * self.hold > 1.0:
+                raise InfeasibleDesignError(
+                    f"k_{i + 1} * hold = {self.k[i] * self.hold:.6g} > 1: Lemma 3.1 in discrete "
+                    f"time needs k_i h <= 1"
+                )
+        sep = self.separation_speed()
+        for i in range(2):
+            if not sep[i] > self.speed_margin:
+                raise InfeasibleDesignError(
+                    f"{_condition(self.hold)} fails for agent {i + 1}: theta_{i + 1} = "
+                    f"{self.theta[i]:.6g} rad at r = {self.r:.6g} m leaves a certified "
+                    f"separating speed of {sep[i]:.6g} m/s at r_eps, not > "
+                    f"{self.speed_margin:.6g} m/s"
+                )
+        slack = self.slack_10 if self.hold == 0.0 else (margin, margin)
         for i in range(2):
             n = i + 1
             if not slack[i] >= margin:
@@ -437,8 +495,16 @@ def design(
     eps: float = 0.01,
     r: float | None = None,
     theta_step: float | None = None,
+    hold: float = 0.0,
+    speed_margin: float = 0.0,
 ) -> Design:
     """Solve Theorem 4.1's conditions (9)-(10) for r, θ_i and the conflict radii r̄_i.
+
+    ``hold=0`` is the paper's continuous time: θ_i must satisfy (10) (strictly, with
+    ``speed_margin``). ``hold=h > 0`` designs for the system we simulate, the law evaluated
+    every h seconds and held in between (zero-order hold): θ_i must satisfy the sampled-data
+    condition (S1) of ``docs/sampled_data.md``, which keeps the true distance > r + ε at
+    *all* times, between samples too.
 
     With ``r`` given, each θ_i is the smallest θ in (0, asin(√(r_ε² - Δ_i²)/r_ε)) satisfying
     (10) at that r. With ``r=None``, r is chosen to minimise ``max(r̄_1, r̄_2)``
@@ -460,6 +526,11 @@ def design(
     :param theta_step: if given (> 0, rad), round each θ_i *up* to the next multiple of
         ``theta_step`` that still satisfies (10) -- the paper reports θ this way with 0.01.
         Applied after r is chosen; the objective is not re-optimised for the rounding.
+    :param hold: the zero-order hold h >= 0 [s] the law runs at (the env's physics substep
+        ``dt/substeps``); 0 = continuous time. Needs k_i h <= 1 (Lemma 3.1 in discrete time).
+    :param speed_margin: m >= 0 [m/s]: in the worst case each agent still moves away from
+        the other at more than m when their distance first reaches r_ε (β_ij/‖q_ij‖ > m);
+        0 asks only for the strict inequality the proof needs.
     :return: the verified :class:`Design`.
     :raises ValueError: malformed inputs (wrong length, non-finite, wrong sign).
     :raises InfeasibleDesignError: no θ_i / r satisfies the conditions (names which, with the
@@ -474,6 +545,9 @@ def design(
         if theta_step <= 0:
             raise ValueError(f"theta_step must be positive, got {theta_step}")
     k = (mu_p[0] / 2.0 / eta_p[0], mu_p[1] / 2.0 / eta_p[1])
+    hold, speed_margin = _check_hold(hold, speed_margin, k)
+    target = (speed_margin / (mu_p[0] / 2.0), speed_margin / (mu_p[1] / 2.0))
+    cond = _condition(hold)
     eta_sum = eta_p[0] + eta_p[1]
     limit = (R_p[0] - delta_p[0], R_p[1] - delta_p[1])
 
@@ -486,19 +560,32 @@ def design(
                 raise InfeasibleDesignError(
                     f"r = {r:.6g} m must exceed Delta_{i + 1} = {delta_p[i]:.6g} m"
                 )
-        objective = f"none: r = {r:.6g} m fixed by the caller; theta_i = smallest satisfying (10)"
+        objective = f"none: r = {r:.6g} m fixed by the caller; theta_i = smallest satisfying {cond}"
     else:
-        r = _optimise_r(k=k, eta_sum=eta_sum, delta=delta_p, limit=limit, r_star=r_star, eps=eps)
-        objective = OBJECTIVE_MINIMAX
+        r = _optimise_r(
+            k=k,
+            eta_sum=eta_sum,
+            delta=delta_p,
+            limit=limit,
+            r_star=r_star,
+            eps=eps,
+            hold=hold,
+            target=target,
+        )
+        objective = OBJECTIVE_MINIMAX if hold == 0.0 else OBJECTIVE_MINIMAX.replace("(10)", cond)
+    if speed_margin:
+        objective += f"; separating speed > {speed_margin:.6g} m/s at r_eps"
 
     r_eps = r + eps
     theta = []
     for i in range(2):
-        t = _minimal_theta(r_eps, k=k[i], eta_sum=eta_sum, delta=delta_p[i])
+        t = _minimal_theta(
+            r_eps, k=k[i], eta_sum=eta_sum, delta=delta_p[i], hold=hold, target=target[i]
+        )
         if t is None:
             ub = float(theta_upper_bound(r_eps, delta_p[i]))
             raise InfeasibleDesignError(
-                f"no theta_{i + 1} in (0, {ub:.6g}) rad satisfies (10) at r = {r:.6g} m "
+                f"no theta_{i + 1} in (0, {ub:.6g}) rad satisfies {cond} at r = {r:.6g} m "
                 f"(eps = {eps:.6g} m, k_{i + 1} = {k[i]:.6g} 1/s, Delta_{i + 1} = "
                 f"{delta_p[i]:.6g} m)"
             )
@@ -512,6 +599,8 @@ def design(
                 delta=delta_p[i],
                 agent=i + 1,
                 r=r,
+                hold=hold,
+                target=target[i],
             )
         theta.append(t)
     r_bar = tuple((t + 1.0) * r_eps for t in theta)
@@ -536,19 +625,34 @@ def design(
         eps=eps,
         r_star=r_star,
         objective=objective,
+        hold=hold,
+        speed_margin=speed_margin,
     )
     d.verify()
     return d
 
 
-def _minimal_theta(r_eps: float, *, k: float, eta_sum: float, delta: float) -> float | None:
-    """Smallest θ in (0, asin(√(r_ε² - Δ²)/r_ε)) satisfying (10), or None if none on the grid."""
-    lo, hi, _ = _first_crossing_grid(np.array([r_eps]), k=k, eta_sum=eta_sum, delta=delta)
-    if np.isnan(hi[0]):
-        return None
-    return _refine_crossing(
-        float(lo[0]), float(hi[0]), r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta
-    )
+def _condition(hold: float) -> str:
+    """The name of the condition θ_i must satisfy at ``hold`` (for messages)."""
+    return "(10)" if hold == 0.0 else f"the sampled-data condition (S1) at hold h = {hold:.6g} s"
+
+
+def _check_hold(hold: Any, speed_margin: Any, k: Pair) -> tuple[float, float]:
+    """Validated (hold, speed_margin); InfeasibleDesignError if k_i h > 1."""
+    hold = _as_scalar("hold", hold)
+    speed_margin = _as_scalar("speed_margin", speed_margin)
+    if hold < 0:
+        raise ValueError(f"hold must be >= 0 s (0 = continuous time), got {hold}")
+    if speed_margin < 0:
+        raise ValueError(f"speed_margin must be >= 0 m/s, got {speed_margin}")
+    for i in range(2):
+        if k[i] * hold > 1.0:
+            raise InfeasibleDesignError(
+                f"k_{i + 1} * hold = {k[i]:.6g} * {hold:.6g} = {k[i] * hold:.6g} > 1: the "
+                f"discrete velocity bound of Lemma 3.1 needs k_i h <= 1 (use a shorter hold, "
+                f"i.e. more substeps)"
+            )
+    return hold, speed_margin
 
 
 def _round_theta_up(
@@ -561,22 +665,56 @@ def _round_theta_up(
     delta: float,
     agent: int,
     r: float,
+    hold: float,
+    target: float,
 ) -> float:
-    """θ rounded up to a multiple of ``step`` that satisfies (10) inside the θ interval."""
+    """θ rounded up to a multiple of ``step`` that satisfies the condition inside the θ
+    interval."""
     ub = float(theta_upper_bound(r_eps, delta))
     cand = _ceil_to_step(t, step)
     while cand < ub:
-        if condition_10_slack(cand, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta) >= 0:
+        lemma = lemma_slack(cand, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta, hold=hold)
+        ok10 = (
+            hold > 0
+            or condition_10_slack(cand, r_eps=r_eps, k=k, eta_sum=eta_sum, delta=delta) >= 0
+        )
+        if lemma > target and ok10:
             return cand
         cand = round(cand + step, 12)
     raise InfeasibleDesignError(
-        f"no multiple of theta_step = {step:.6g} rad in [{t:.6g}, {ub:.6g}) rad satisfies (10) "
-        f"for agent {agent} at r = {r:.6g} m"
+        f"no multiple of theta_step = {step:.6g} rad in [{t:.6g}, {ub:.6g}) rad satisfies "
+        f"{_condition(hold)} for agent {agent} at r = {r:.6g} m"
     )
 
 
+def lemma_slack(
+    theta: ArrayLike, *, r_eps: ArrayLike, k: ArrayLike, eta_sum: float, delta: ArrayLike,
+    hold: float,
+) -> Array:  # fmt: skip
+    """Certified lower bound on β_ij(t_f)/(μ̄_i ‖q_ij(t_f)‖) [s] at the first contact with
+    r_ε, for θ_i at ``hold`` (:func:`shields.design.sampled.certified_slack`; at hold 0 the
+    bound (6) over μ̄_i ‖q_ij‖). Broadcasts; μ̄_i times it is the worst-case separating speed.
+    """
+    theta, r_eps, k, delta = (np.asarray(x, dtype=float) for x in (theta, r_eps, k, delta))
+    theta, r_eps, k, delta = np.broadcast_arrays(theta, r_eps, k, delta)
+    out = np.empty(theta.shape)
+    for idx in np.ndindex(theta.shape):
+        c = eta_sum / r_eps[idx]
+        phi = math.asin(delta[idx] / r_eps[idx])
+        out[idx] = certified_slack(theta[idx] / c, k=float(k[idx]), c=c, phi=phi, hold=hold)
+    return out
+
+
 def _optimise_r(
-    *, k: Pair, eta_sum: float, delta: Pair, limit: Pair, r_star: float, eps: float
+    *,
+    k: Pair,
+    eta_sum: float,
+    delta: Pair,
+    limit: Pair,
+    r_star: float,
+    eps: float,
+    hold: float,
+    target: Pair,
 ) -> float:
     """r minimising max_i r̄_i subject to Theorem 4.1 (grid scan + bounded Brent refinement)."""
     d_max = max(delta)
@@ -594,30 +732,71 @@ def _optimise_r(
         rs[0] = np.nextafter(lo, np.inf)
     r_eps = rs + eps
 
-    # Vectorized scan: θ_i(r) to grid precision (linear interpolation across the crossing).
-    rbar = np.empty((2, rs.size))
+    def rbar_rows(r_eps: Array) -> Array:
+        """(2, M) conflict radii at minimal θ_i (inf where agent i is unsolvable)."""
+        out = np.empty((2, r_eps.size))
+        for i in range(2):
+            t = _theta_min_rows(
+                r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i], hold=hold, target=target[i]
+            )
+            out[i] = np.where(np.isnan(t), np.inf, (t + 1.0) * r_eps)
+        return out
+
+    # Scan: θ_i(r) exact at every grid r. Then the grid is completed with every point where an
+    # agent's solvability changes (bisection between neighbours to the last bit, on the
+    # solvable side) and with the minimiser of the (9) violation next to its grid minimum,
+    # so a feasible r interval narrower than the grid spacing is still found.
+    rbar = rbar_rows(r_eps)
+    extra = []
     for i in range(2):
-        tlo, thi, _ = _first_crossing_grid(r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
-        slo = condition_10_slack(tlo, r_eps=r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
-        shi = condition_10_slack(thi, r_eps=r_eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(shi > slo, tlo + (thi - tlo) * (-slo) / (shi - slo), thi)
-        rbar[i] = np.where(np.isnan(thi), np.inf, (t + 1.0) * r_eps)
+        ok = np.isfinite(rbar[i])
+        for j in np.flatnonzero(ok[1:] != ok[:-1]):
+            a, b = (rs[j], rs[j + 1]) if ok[j + 1] else (rs[j + 1], rs[j])  # b solvable
+            for _ in range(64):  # to ~1e-16 relative of the grid spacing
+                mid = 0.5 * (a + b)
+                if mid in (a, b):
+                    break
+                if np.isfinite(rbar_rows(np.array([mid + eps]))[i, 0]):
+                    b = mid
+                else:
+                    a = mid
+            extra.append(b)
+
+    def violation(r_: float) -> float:
+        rb = rbar_rows(np.array([r_ + eps]))[:, 0]
+        return float(np.max(rb - np.array(limit)))
+
+    viol_grid = np.max(rbar - np.array(limit)[:, None], axis=0)
+    if np.isfinite(viol_grid).any() and not (viol_grid < 0).any():
+        j = int(np.argmin(viol_grid))
+        res = minimize_scalar(
+            violation,
+            bounds=(rs[max(j - 1, 0)], rs[min(j + 1, rs.size - 1)]),
+            method="bounded",
+            options={"xatol": 1e-12},
+        )
+        extra.append(float(res.x))
+    if extra:
+        rs = np.unique(np.concatenate([rs, np.asarray(extra)]))
+        r_eps = rs + eps
+        rbar = rbar_rows(r_eps)
     feasible10 = np.isfinite(rbar).all(axis=0)
     feasible = feasible10 & (rbar[0] < limit[0]) & (rbar[1] < limit[1])
     if not feasible.any():
         if not feasible10.any():
             bad = [i + 1 for i in range(2) if not np.isfinite(rbar[i]).any()] or [1, 2]
             raise InfeasibleDesignError(
-                f"no theta in (0, asin(sqrt(r_eps^2 - Delta^2)/r_eps)) satisfies (10) for "
-                f"agent(s) {bad} at any r in [{lo:.6g}, {hi:.6g}) m (the range allowed by "
-                f"r_star, Delta and (9)); (10) needs both agents solvable at the same r"
+                f"no theta in (0, asin(sqrt(r_eps^2 - Delta^2)/r_eps)) satisfies "
+                f"{_condition(hold)} for agent(s) {bad} at any r in [{lo:.6g}, {hi:.6g}) m "
+                f"(the range allowed by r_star, Delta and (9)); both agents must be solvable "
+                f"at the same r"
             )
         viol = np.where(feasible10, np.max(rbar - np.array(limit)[:, None], axis=0), np.inf)
         j = int(np.argmin(viol))
         i = int(np.argmax(rbar[:, j] - np.array(limit)))
         raise InfeasibleDesignError(
-            f"(9) fails for agent {i + 1} at every r where (10) is solvable: best is "
+            f"(9) fails for agent {i + 1} at every r where {_condition(hold)} is solvable: "
+            f"best is "
             f"r_bar_{i + 1} = {rbar[i, j]:.6g} m at r = {rs[j]:.6g} m, needs < "
             f"R_{i + 1} - Delta_{i + 1} = {limit[i]:.6g} m"
         )
@@ -628,7 +807,9 @@ def _optimise_r(
         """max_i r̄_i at r_ (exact θ), or a large penalty where infeasible."""
         out = 0.0
         for i in range(2):
-            t = _minimal_theta(r_ + eps, k=k[i], eta_sum=eta_sum, delta=delta[i])
+            t = _minimal_theta(
+                r_ + eps, k=k[i], eta_sum=eta_sum, delta=delta[i], hold=hold, target=target[i]
+            )
             if t is None:
                 return 1e6
             rb = (t + 1.0) * (r_ + eps)
@@ -668,6 +849,7 @@ def _format_table(d: Design) -> str:
         ("h[m]", "{:.6f}", d.h),
         ("R-Delta[m]", "{:.4f}", (d.R[0] - d.delta[0], d.R[1] - d.delta[1])),
         ("slack(10)[1/s]", "{:.3e}", slack),
+        ("sep_speed[m/s]", "{:.4f}", d.separation_speed()),
     ]
     table = [["agent", "1", "2"]]
     table += [[name, fmt.format(v[0]), fmt.format(v[1])] for name, fmt, v in cols]
@@ -678,7 +860,7 @@ def _format_table(d: Design) -> str:
     head = [
         "Collision-avoidance design, Theorem 4.1 (conditions (9)-(10))",
         f"  r = {d.r:.6f} m   r_eps = r + eps = {d.r_eps:.6f} m   r_star = {d.r_star:g} m   "
-        f"eps = {d.eps:g} m   omega_12 = {d.omega:.6f} rad/s",
+        f"eps = {d.eps:g} m   omega_12 = {d.omega:.6f} rad/s   hold = {d.hold:g} s",
         f"  objective: {d.objective}",
         "",
     ]
@@ -739,6 +921,19 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="round theta_i up to a multiple of this [rad] (the paper uses 0.01)",
     )
+    p.add_argument(
+        "--hold",
+        type=float,
+        default=0.0,
+        help="zero-order hold h [s] the law runs at (the env's dt/substeps); 0 = continuous "
+        "time, the paper's (10) (default: 0)",
+    )
+    p.add_argument(
+        "--speed-margin",
+        type=float,
+        default=0.0,
+        help="worst-case separating speed to keep at r_eps [m/s] (default: 0)",
+    )
     p.add_argument("--json", action="store_true", help="print Design.to_dict() as one JSON object")
     return p
 
@@ -760,6 +955,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             eps=args.eps,
             r=args.r,
             theta_step=args.theta_step,
+            hold=args.hold,
+            speed_margin=args.speed_margin,
         )
     except InfeasibleDesignError as exc:
         print(f"infeasible design: {exc}", file=sys.stderr)
