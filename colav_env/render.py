@@ -1,4 +1,5 @@
-"""Drawing of a colav scene: RGB frames, a live viewer and animated GIFs. No physics here.
+"""Drawing of a colav scene: RGB frames, a live viewer, animated GIFs and MP4 videos.
+No physics here.
 
 The picture follows the paper's Fig. 1 and Fig. 4: around each agent ``i`` (a filled disc in
 its colour) the Antitarget radius ``r*`` is a light filled disc, the Avoidance Region Omega
@@ -21,8 +22,23 @@ Conventions:
   visible arcs), so agents far outside ``extent`` cost nothing and never stall the drawing.
 - Everything is deterministic: the same scene and size give byte-identical frames.
 
-Only numpy and Pillow are needed; :class:`HumanViewer` imports matplotlib lazily (it is part
-of the optional ``train`` extra).
+Only numpy and Pillow are needed; :class:`HumanViewer` imports matplotlib and
+:func:`save_mp4` / :func:`record_episode` import ``imageio-ffmpeg`` lazily (both are part of
+the optional ``train`` extra).
+
+Video:
+
+- :func:`save_mp4` writes frames as an H.264 MP4 (streamed: frames are encoded as they
+  come, so an episode's frames need not all be in memory).
+- :func:`record_episode` runs one episode of a colav PettingZoo env (``render_mode=
+  "rgb_array"``, shielded or not) under a policy and writes it as an MP4::
+
+      env = shields.AvoidanceShield(colav_v0.parallel_env(render_mode="rgb_array"))
+      record_episode(env, goal_policy, "episode.mp4", seed=0)
+
+- The Gymnasium front ``colav/ColavSingle-v0`` works with
+  ``gymnasium.wrappers.RecordVideo`` (which needs ``moviepy``; ``pip install "moviepy<2"``,
+  as moviepy 2.x requires pillow < 12).
 """
 
 from __future__ import annotations
@@ -30,7 +46,9 @@ from __future__ import annotations
 import functools
 import math
 import os
-from collections.abc import Sequence
+import tempfile
+import warnings
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,7 +58,17 @@ from PIL import Image, ImageDraw, ImageFont
 
 from colav_env.atomic import atomic_write
 
-__all__ = ["AGENT_COLORS", "HumanViewer", "RenderScene", "render_rgb", "save_gif", "scene_of"]
+__all__ = [
+    "AGENT_COLORS",
+    "EpisodeVideo",
+    "HumanViewer",
+    "RenderScene",
+    "record_episode",
+    "render_rgb",
+    "save_gif",
+    "save_mp4",
+    "scene_of",
+]
 
 #: RGB colour of agent i is ``AGENT_COLORS[i % len(AGENT_COLORS)]`` (agent_0 blue, agent_1
 #: orange, as matplotlib's tab10).
@@ -533,8 +561,229 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: floa
     return dest
 
 
+def _imageio_ffmpeg():
+    try:
+        import imageio_ffmpeg
+    except ImportError as exc:
+        raise ImportError(
+            "writing MP4 video needs imageio-ffmpeg, an optional extra: "
+            "pip install colav[train]  (or pip install imageio-ffmpeg; save_gif needs nothing)"
+        ) from exc
+    return imageio_ffmpeg
+
+
+def save_mp4(
+    frames: Iterable[np.ndarray],
+    path: str | os.PathLike,
+    *,
+    fps: float = 20,
+    quality: float = 7,
+) -> Path:
+    """Write ``frames`` as an H.264 MP4 video (yuv420p, plays in browsers), atomically.
+
+    Frames are validated and encoded one by one as ``frames`` yields them, so a generator
+    of an episode's frames is never held in memory whole. The video is written to a
+    temporary file in the target directory and moved into place with ``os.replace``: a bad
+    frame, a failing generator or an encoder error leaves either the old file or nothing,
+    and no temporary file. Needs ``imageio-ffmpeg`` (``pip install colav[train]``), which
+    ships its own ffmpeg binary.
+
+    :param frames: iterable of uint8 (H, W, 3) arrays, all the same shape, H and W even
+        (H.264 in yuv420p has half-resolution chroma; ``render_rgb``'s default 600 x 600 is).
+    :param path: destination file, ending in ``.mp4`` (its directory is created if missing).
+    :param fps: playback rate [frames/s], > 0 (``1 / dt`` plays an episode in real time).
+    :param quality: encoder quality in [1, 10], 10 best (libx264 CRF = 51·(1 − quality/10));
+        7 keeps the thin region outlines crisp at about 2 MB per 200 frames of 600 x 600.
+    :return: the destination path.
+    """
+    dest = Path(path)
+    if dest.suffix.lower() != ".mp4":
+        raise ValueError(f"save_mp4 writes MP4 video: path must end in .mp4, got {str(dest)!r}")
+    fps = float(fps)
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ValueError(f"save_mp4 fps must be finite and > 0, got {fps}")
+    if isinstance(quality, bool) or not isinstance(quality, (int, float, np.integer, np.floating)):
+        raise ValueError(f"save_mp4 quality must be a number in [1, 10], got {quality!r}")
+    quality = float(quality)
+    if not (1.0 <= quality <= 10.0):
+        raise ValueError(f"save_mp4 quality must be in [1, 10] (10 best), got {quality}")
+    iio = _imageio_ffmpeg()
+
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    os.close(fd)
+    writer = None
+    try:
+        shape: tuple[int, ...] | None = None
+        for k, frame in enumerate(frames):
+            arr = _check_frame(frame, f"save_mp4 frames[{k}]")
+            if shape is None:
+                shape = arr.shape
+                height, width = shape[:2]
+                if height % 2 or width % 2:
+                    raise ValueError(
+                        f"save_mp4 frames need an even width and height (H.264 yuv420p), got "
+                        f"(H, W) = ({height}, {width}): render with even sizes, e.g. "
+                        f"render_rgb(scene, width={width + width % 2}, "
+                        f"height={height + height % 2})"
+                    )
+                writer = iio.write_frames(
+                    tmp,
+                    (width, height),
+                    fps=fps,
+                    codec="libx264",
+                    quality=quality,
+                    macro_block_size=2,  # even sizes checked above: ffmpeg never rescales
+                    output_params=["-f", "mp4", "-movflags", "+faststart"],
+                )
+                writer.send(None)  # start ffmpeg
+            elif arr.shape != shape:
+                raise ValueError(
+                    f"save_mp4 frames must share one shape: frames[{k}] has shape {arr.shape}, "
+                    f"frames[0] has shape {shape}"
+                )
+            writer.send(np.ascontiguousarray(arr))
+        if writer is None:
+            raise ValueError("save_mp4 needs at least one frame, got an empty sequence")
+        writer.close()  # waits for ffmpeg to finish the file; raises if it failed
+        writer = None
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, dest)
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return dest
+
+
+@dataclass(frozen=True)
+class EpisodeVideo:
+    """What :func:`record_episode` wrote.
+
+    :param path: the MP4 file
+    :param frames: frames in the video
+    :param steps: policy steps the episode lasted
+    :param fps: playback rate [frames/s]
+    :param terminated: the episode ended by termination (collision or success), not by
+        truncation at ``max_cycles``
+    """
+
+    path: Path
+    frames: int
+    steps: int
+    fps: float
+    terminated: bool
+
+
+def record_episode(
+    env: Any,
+    policy: Callable[..., Any],
+    path: str | os.PathLike,
+    *,
+    seed: int | None = None,
+    options: dict | None = None,
+    every: int = 1,
+    fps: float | None = None,
+    episode: int = 0,
+    quality: float = 7,
+) -> EpisodeVideo:
+    """Run one episode of ``env`` under ``policy`` and write it as an MP4 (:func:`save_mp4`).
+
+    The first frame is the state at reset, then one frame every ``every`` policy steps, and
+    always the final state. Frames are encoded as the episode runs (not held in memory).
+    The env is reset with ``seed`` and ``options`` and left open (the caller closes it).
+
+    :param env: a colav PettingZoo parallel env made with ``render_mode="rgb_array"``,
+        shielded (:class:`shields.AvoidanceShield`, which draws Ω and W_i) or not.
+    :param policy: ``obs (N, obs_dim) -> actions (N, n)``: the observations of
+        ``env.agents`` stacked in that order, one row per agent. The batched policies of
+        ``train.policies`` and ``train.evaluate.load_policy`` fit as they are; a policy
+        with a true ``per_episode`` attribute (``train.policies.EpisodeRandomPolicy``) is
+        called ``policy(obs[None], episode=[episode], t=[k])`` at step k, as the
+        evaluation loop calls it, and its (1, N, n) result used.
+    :param path: destination ``.mp4``.
+    :param seed: ``env.reset(seed=seed)``; ``None`` continues the env's stream.
+    :param options: ``env.reset(options=options)``.
+    :param every: policy steps between frames, >= 1.
+    :param fps: playback rate [frames/s]; ``None``: real time, ``1 / (every * env.dt)``.
+    :param episode: the episode index passed to a ``per_episode`` policy.
+    :param quality: encoder quality in [1, 10], as :func:`save_mp4`.
+    :return: an :class:`EpisodeVideo` (path, frame and step counts, fps, how it ended).
+    """
+    render_mode = getattr(env, "render_mode", None)
+    if render_mode != "rgb_array":
+        raise ValueError(
+            f"record_episode needs an env made with render_mode='rgb_array', got "
+            f"render_mode={render_mode!r}: e.g. colav_v0.parallel_env(render_mode='rgb_array')"
+        )
+    if not callable(policy):
+        raise ValueError(f"record_episode policy must be callable obs -> actions, got {policy!r}")
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise ValueError(f"record_episode every must be an int >= 1 [steps], got {every!r}")
+    every = int(every)
+    if fps is None:
+        fps = 1.0 / (every * float(env.unwrapped.dt))
+    per_episode = bool(getattr(policy, "per_episode", False))
+    counts = {"frames": 0, "steps": 0, "terminated": False}
+
+    def act(obs: dict, k: int) -> dict:
+        agents = list(env.agents)
+        stacked = np.stack([np.asarray(obs[a]) for a in agents])
+        if per_episode:
+            raw = np.asarray(policy(stacked[None], episode=np.array([episode]), t=np.array([k])))
+            if raw.ndim != 3 or raw.shape[0] != 1:
+                raise ValueError(
+                    f"record_episode: a per_episode policy must return actions of shape "
+                    f"(1, N, n) for observations of shape {stacked[None].shape}, got shape "
+                    f"{raw.shape}"
+                )
+            acts = raw[0]
+        else:
+            acts = np.asarray(policy(stacked))
+        if acts.ndim != 2 or acts.shape[0] != len(agents):
+            raise ValueError(
+                f"record_episode policy must return actions of shape (N, n) = "
+                f"({len(agents)}, n) for observations of shape {stacked.shape}, got shape "
+                f"{acts.shape}"
+            )
+        return {a: acts[i] for i, a in enumerate(agents)}
+
+    def frames():
+        obs, _ = env.reset(seed=seed, options=options)
+        counts["frames"] += 1
+        yield env.render()
+        k = 0
+        while env.agents:
+            obs, _, terms, _, _ = env.step(act(obs, k))
+            k += 1
+            counts["steps"] = k
+            if not env.agents:
+                counts["terminated"] = any(terms.values())
+            if k % every == 0 or not env.agents:
+                counts["frames"] += 1
+                yield env.render()
+
+    out = save_mp4(frames(), path, fps=fps, quality=quality)
+    return EpisodeVideo(
+        path=out,
+        frames=counts["frames"],
+        steps=counts["steps"],
+        fps=float(fps),
+        terminated=bool(counts["terminated"]),
+    )
+
+
 class HumanViewer:
     """A matplotlib window showing frames as they come (``render_mode="human"``).
+
+    Headless (matplotlib on a non-interactive backend such as Agg, e.g. no display): the
+    first :meth:`show` warns once, naming the backend and what to use instead, and no
+    window is drawn nor any pause taken from then on — nothing could be seen, and drawing
+    to Agg cost ~0.1 s per step. Frames are still validated.
 
     :param fps: display rate [frames/s]; each :meth:`show` pauses ``1 / fps`` seconds.
     :param title: window title.
@@ -548,6 +797,8 @@ class HumanViewer:
         self.title = title
         self._fig: Any = None
         self._image: Any = None
+        #: the non-interactive backend found on first use (then nothing is drawn), or None
+        self.headless_backend: str | None = None
 
     @staticmethod
     def _pyplot():
@@ -560,12 +811,39 @@ class HumanViewer:
             ) from exc
         return plt
 
+    @staticmethod
+    def _non_interactive_backend(fig) -> str | None:
+        """The backend's name if ``fig``'s canvas cannot show a window (Agg, PDF, SVG, ...:
+        no interactive framework), else None."""
+        if type(fig.canvas).required_interactive_framework is None:
+            import matplotlib
+
+            return str(matplotlib.get_backend())
+        return None
+
     def show(self, frame: np.ndarray) -> None:
         """Display a uint8 (H, W, 3) frame, opening the window on first use (or if closed)."""
         arr = _check_frame(frame, "HumanViewer.show frame")
+        if self.headless_backend is not None:
+            return  # warned once already: nothing can be shown
         plt = self._pyplot()
         if self._fig is None or not plt.fignum_exists(self._fig.number):
-            self._fig, ax = plt.subplots(num=self.title)
+            fig, ax = plt.subplots(num=self.title)
+            backend = self._non_interactive_backend(fig)
+            if backend is not None:
+                plt.close(fig)
+                self.headless_backend = backend
+                warnings.warn(
+                    f"render_mode='human' cannot show anything: matplotlib's backend "
+                    f"{backend!r} is non-interactive (no display?). Frames are not drawn from "
+                    "now on. Use render_mode='rgb_array' and write a video "
+                    "(colav_env.render.record_episode / save_mp4), or select an interactive "
+                    "backend (MPLBACKEND=TkAgg or QtAgg, with a display).",
+                    UserWarning,
+                    stacklevel=2,
+                )
+                return
+            self._fig = fig
             ax.set_axis_off()
             self._fig.subplots_adjust(left=0, right=1, bottom=0, top=1)
             self._image = ax.imshow(arr)

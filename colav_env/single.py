@@ -107,7 +107,8 @@ class ColavSingleEnv(gymnasium.Env):
     partner_policy=None, partner_kp=None, design=None, strict=True, **options)``
 
     * ``render_mode``: ``None`` or ``"rgb_array"`` (``gymnasium.make(..., render_mode=
-      "human")`` then shows the frames through Gymnasium's ``HumanRendering``)
+      "human")`` then shows the frames through Gymnasium's ``HumanRendering``); see
+      Rendering and video below
     * ``config``, ``**options``: as ``colav_v0.parallel_env`` (:func:`colav_env.make_config`)
     * ``learner``: 0 or 1, the index of the learned agent
     * ``shield_learner``: whether the learner runs the avoidance law too
@@ -117,6 +118,16 @@ class ColavSingleEnv(gymnasium.Env):
     * ``design``: a :class:`shields.Design`; ``None`` solves (9)–(10) for the config
     * ``strict``: raise (True) or warn when a hypothesis of Theorem 4.1 other than "both
       shielded" fails (that one only warns, as ``shield_learner=False`` asks for it)
+
+    ## Rendering and video
+    ``render()`` returns a (600, 600, 3) uint8 frame of the scene with Ω and W_i (the
+    drawing of :mod:`colav_env.render`); at reset it shows the initial state. The instance's
+    ``metadata["render_fps"]`` is ``1 / dt`` (20 at the default dt = 0.05 s), so
+    ``gymnasium.wrappers.RecordVideo`` (which needs ``moviepy``, ``pip install "moviepy<2"``)
+    records episodes in real time, one frame at reset and one per step::
+
+        env = gymnasium.make("colav/ColavSingle-v0", render_mode="rgb_array")
+        env = gymnasium.wrappers.RecordVideo(env, "videos", episode_trigger=lambda e: e == 0)
 
     ## Version history
     * v0: initial release.
@@ -132,6 +143,7 @@ class ColavSingleEnv(gymnasium.Env):
     ['at_goal', 'avoidance', 'collision']
     """
 
+    #: class default; each instance's ``metadata["render_fps"]`` is its own ``1 / dt``
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
@@ -171,6 +183,8 @@ class ColavSingleEnv(gymnasium.Env):
             raise ValueError(f"partner_kp must be a finite number > 0 [1/s^2], got {partner_kp!r}")
         self.config = make_config(config, **options)
         self.render_mode = render_mode
+        # one frame per policy step: videos (RecordVideo) play in real time at any dt
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.config.dt}
         self.learner = int(learner)
         self.partner = 1 - self.learner
         self.learner_agent = f"agent_{self.learner}"

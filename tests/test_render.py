@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -336,9 +337,11 @@ def test_save_gif_rejects_non_uint8_rgb(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
-def test_human_viewer_shows_and_updates_frames():
+def test_human_viewer_shows_and_updates_frames(monkeypatch):
     plt = pytest.importorskip("matplotlib.pyplot")
     plt.switch_backend("Agg")
+    # pretend Agg can show a window, to exercise the drawing path headless
+    monkeypatch.setattr(HumanViewer, "_non_interactive_backend", staticmethod(lambda fig: None))
     viewer = HumanViewer(fps=1000)
     a, b = solid_frames(2)
     viewer.show(a)
@@ -357,3 +360,40 @@ def test_human_viewer_without_matplotlib_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
     with pytest.raises(ImportError, match=r"pip install colav\[train\]"):
         HumanViewer().show(solid_frames(1)[0])
+
+
+def test_human_viewer_headless_warns_once_and_draws_nothing(monkeypatch):
+    plt = pytest.importorskip("matplotlib.pyplot")
+    plt.switch_backend("Agg")
+    plt.close("all")
+    pauses = []
+    monkeypatch.setattr(plt, "pause", lambda interval: pauses.append(interval))
+    viewer = HumanViewer(fps=1000)
+    a, b = solid_frames(2)
+    with pytest.warns(UserWarning, match=r"(?i)backend 'agg' is non-interactive.*rgb_array"):
+        viewer.show(a)
+    assert viewer.headless_backend.lower() == "agg"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second frame: no second warning
+        viewer.show(b)
+    assert plt.get_fignums() == [] and viewer._fig is None  # no window drawn to Agg
+    assert pauses == []  # and no time spent pausing for it
+    with pytest.raises(ValueError, match="uint8"):
+        viewer.show(a.astype(np.float32))  # frames are still checked
+    viewer.close()
+
+
+def test_human_render_mode_of_the_env_warns_headless():
+    plt = pytest.importorskip("matplotlib.pyplot")
+    plt.switch_backend("Agg")
+    from colav_env import colav_v0
+
+    env = colav_v0.parallel_env(render_mode="human", scenario="paper", max_cycles=3)
+    env.reset(seed=0)
+    actions = {a: np.zeros(2, np.float32) for a in env.agents}
+    with pytest.warns(UserWarning, match="render_mode='human' cannot show anything"):
+        env.step(actions)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.step(actions)
+    env.close()
