@@ -285,3 +285,13 @@ def test_sb3_ppo_smoke():
     model.learn(256)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(action)
+
+
+def test_render_fps_is_one_over_dt_per_instance():
+    """Videos (RecordVideo reads metadata["render_fps"]) play in real time at any dt."""
+    slow = ColavSingleEnv(render_mode="rgb_array", dt=0.1)
+    assert slow.metadata["render_fps"] == pytest.approx(10.0)
+    assert ColavSingleEnv().metadata["render_fps"] == pytest.approx(20.0)  # dt = 0.05 s
+    assert ColavSingleEnv.metadata["render_fps"] == 20  # the class default is not mutated
+    wrapped = gymnasium.make(GYMNASIUM_ID, render_mode="rgb_array", dt=0.1)
+    assert wrapped.metadata["render_fps"] == pytest.approx(10.0)
