@@ -145,7 +145,14 @@ class BatchedCore:
         self._out_term = np.zeros(B, dtype=np.bool_)
         self._out_trunc = np.zeros(B, dtype=np.bool_)
         self._out_info = np.zeros((B, N_AGENTS, len(K.INFO_COLUMNS)))
-        self._sc_vec = np.zeros((B, 8, 3 * n + 2))
+        #: (B, N, len(kernels.DIAG_COLUMNS)) per-agent diagnostics of the last step, from the
+        #: kernel itself: the largest measurement error ‖d_i‖ [m] and speed ‖q̇_i‖ [m/s] over
+        #: its substeps (the speed is largest at a hold's end: it is affine within a hold)
+        self.diagnostics = np.zeros((B, N_AGENTS, len(K.DIAG_COLUMNS)))
+        #: declared Δ_i with the run-time check's tolerance (``kernels.BOUND_RTOL``)
+        self._bound = self.delta * (1.0 + K.BOUND_RTOL)
+        self._warned_bound = False
+        self._sc_vec = np.zeros((B, 11, 3 * n + 2))
         self._sc_agent = np.zeros((B, 8, N_AGENTS))
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
@@ -335,12 +342,12 @@ class BatchedCore:
         K.step_kernel(
             self.q, self.v, self.goal, self.hist, self.ptr, self.q_meas, self.err_norm, self.t,
             self.min_dist, self.rng_state, np.ascontiguousarray(actions, dtype=np.float64),
-            self.mu_bar, self.k, self.R, types, coef, kdel, fpar,
+            self.mu_bar, self.k, self.R, self._bound, types, coef, kdel, fpar,
             mode, shielded, r_law, h_law, ka,
             self.substeps, self.h, self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
             cfg.terminate_on_success, cfg.max_cycles, self._w,
             self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
-            self._sc_vec, self._sc_agent, parallel=self.B >= 64,
+            self.diagnostics, self._sc_vec, self._sc_agent, parallel=self.B >= 64,
         )  # fmt: skip
         self.ptr = (self.ptr + self.substeps) % self.H
         return self._outputs()
@@ -360,23 +367,31 @@ class BatchedCore:
         active = np.zeros((B, N_AGENTS))
         avoid = np.zeros((B, N_AGENTS))
         conflict = np.zeros((B, N_AGENTS))
+        exceeded = np.zeros((B, N_AGENTS))
+        interior = np.empty(B)
+        self.diagnostics[:] = 0.0
         detected = self.detected()
         for s in range(S):
             q_hat_rel = self.q - self.q_meas
             u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
+            u = np.ascontiguousarray(u, dtype=np.float64)
+            p0 = np.ascontiguousarray(self.q[:, 0] - self.q[:, 1])
+            w0 = np.ascontiguousarray(self.v[:, 0] - self.v[:, 1])
+            a0 = np.ascontiguousarray(u[:, 0] - u[:, 1])
             self.ptr = (self.ptr + 1) % self.H
-            K.advance_rows(self.q, self.v, np.ascontiguousarray(u, dtype=np.float64), self.hist,
-                           self.ptr, h)  # fmt: skip
+            K.advance_rows(self.q, self.v, u, self.hist, self.ptr, h)
             self._measure(slice(None), U[s])
+            K.check_rows(self.q, self.v, self.q_meas, self._bound, exceeded, self.diagnostics)
             dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
             detected = dist[:, None] <= self.R[None, :]
-            np.minimum(step_min, dist, out=step_min)
+            K.hold_min_rows(p0, w0, a0, h, interior)
+            np.minimum(step_min, np.minimum(dist, interior), out=step_min)
             active += frac > 0
             np.maximum(avoid, np.minimum(frac, 1.0), out=avoid)
             conflict = np.maximum(conflict, conf)
         K.finish_rows(
             self.q, self.v, self.goal, self.q_meas, self.err_norm, self.t, self.min_dist,
-            actions, self.R, step_min, active, avoid, conflict, goal_before, S,
+            actions, self.R, step_min, active, avoid, conflict, exceeded, goal_before, S,
             self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
             cfg.terminate_on_success, cfg.max_cycles, self._w,
             self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
@@ -384,8 +399,30 @@ class BatchedCore:
         return self._outputs()
 
     def _outputs(self) -> StepOutput:
-        """Copies of the step's output buffers (the next step overwrites them)."""
+        """Copies of the step's output buffers (the next step overwrites them).
+
+        Raises ``FloatingPointError`` if the state is no longer finite (it cannot become so
+        from validated inputs; a user-defined sensing model or controller can make it so),
+        and warns once per core when a measurement exceeded its declared bound Δ_i."""
+        if not (np.isfinite(self.q).all() and np.isfinite(self.v).all()):
+            bad = np.flatnonzero(~(np.isfinite(self.q).all(axis=(1, 2))
+                                   & np.isfinite(self.v).all(axis=(1, 2))))  # fmt: skip
+            raise FloatingPointError(
+                f"the state of scene(s) {bad[:8].tolist()} is not finite after the step: a "
+                "sensing model or controller returned NaN/inf or an overflowing value"
+            )
         info_arr = self._out_info.copy()
+        col = K.INFO_COLUMNS.index("sensing_bound_exceeded")
+        if not self._warned_bound and info_arr[:, :, col].any():
+            self._warned_bound = True
+            b, i = np.argwhere(info_arr[:, :, col] > 0)[0]
+            warnings.warn(
+                f"scene {b}: agent_{i}'s measurement error {self.diagnostics[b, i, 0]:.6g} m "
+                f"exceeded its declared bound Delta_{i} = {self.delta[i]:.6g} m; Theorem 4.1's "
+                "guarantee is void where info['sensing_bound_exceeded'] = 1 (warned once)",
+                RuntimeWarning,
+                stacklevel=4,
+            )
         info = {k: info_arr[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
         return StepOutput(
             self._out_obs.copy(), self._out_reward.copy(), self._out_term.copy(),
@@ -410,6 +447,7 @@ class BatchedCore:
             "detected": self.detected().astype(float),
             "at_goal": at_goal.astype(float),
             "success": zeros.copy(),
+            "sensing_bound_exceeded": (self.err_norm > self._bound[None, :]).astype(float),
             "shield_active": zeros.copy(),
             "avoidance": zeros.copy(),
             "in_conflict": zeros.copy(),

@@ -15,10 +15,9 @@ from colav_env.kernels import INFO_COLUMNS
 __all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "SHIELD_INFO_KEYS", "validate_actions"]
 
 #: info keys of the plain env, present at reset and at every step, each a float
-BASE_INFO_KEYS = INFO_COLUMNS[:8]
+BASE_INFO_KEYS = INFO_COLUMNS[: INFO_COLUMNS.index("shield_active")]
 #: info keys an :class:`shields.AvoidanceShield` adds
-SHIELD_INFO_KEYS = INFO_COLUMNS[8:]
-assert BASE_INFO_KEYS[-1] == "success" and SHIELD_INFO_KEYS[0] == "shield_active"
+SHIELD_INFO_KEYS = INFO_COLUMNS[INFO_COLUMNS.index("shield_active") :]
 
 
 def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:

@@ -56,11 +56,16 @@ INFO_COLUMNS = (
     "detected",
     "at_goal",
     "success",
+    "sensing_bound_exceeded",
     "shield_active",
     "avoidance",
     "in_conflict",
 )
 T_DELAY, T_NOISE, T_BIAS, T_TANGENT, T_FAR = 0, 1, 2, 3, 4
+#: a measurement error counts as exceeding its declared bound Δ_i beyond Δ_i (1 + this)
+BOUND_RTOL = 1e-9
+#: per-agent diagnostics of a step (:attr:`colav_env.core.BatchedCore.diagnostics`)
+DIAG_COLUMNS = ("max_error", "max_speed")
 
 #: Velocity components below this [m/s] are set to exactly 0 after each substep. The
 #: damping of eq. (2) decays a resting agent's velocity geometrically; without this it
@@ -418,6 +423,95 @@ def reset_random_kernel(scenes, state, L, clearance, q, goal, attempts):
     return -1
 
 
+# ---------------------------------------------------------------------- exact monitor
+@_inline
+def _cubic(c0, c1, c2, c3, t):
+    return c0 + t * (c1 + t * (c2 + t * c3))
+
+
+@_jit
+def _hold_min(p, w, al, hsub, n):
+    """Smallest distance ‖p + w τ + ½ α τ²‖ at an interior local minimum τ ∈ (0, h), or 1e300.
+
+    Under a zero-order hold the relative position of two agents is this parabola in τ (p, w,
+    α = relative position, velocity, acceleration at the hold's start, each (n,)). The
+    squared distance has derivative 2 g(τ), g the cubic (p + wτ + ½ατ²)·(w + ατ); its interior
+    minima are the −→+ sign changes of g. [0, h] is split at the roots of g' into pieces on
+    which g is monotone, and a sign change on a piece is bisected to the last bit. The caller
+    takes the end points (the substep samples) itself.
+    """
+    pw = 0.0
+    pa = 0.0
+    ww = 0.0
+    wa = 0.0
+    aa = 0.0
+    for k in range(n):
+        pw += p[k] * w[k]
+        pa += p[k] * al[k]
+        ww += w[k] * w[k]
+        wa += w[k] * al[k]
+        aa += al[k] * al[k]
+    c0, c1, c2, c3 = pw, pa + ww, 1.5 * wa, 0.5 * aa
+    # cheap exit: g >= 0 on [0, h] when every term is, and g <= 0 on it gives no interior min
+    if c0 >= 0.0 and c1 >= 0.0 and c2 >= 0.0:
+        return 1e300
+    # roots of g'(τ) = c1 + 2 c2 τ + 3 c3 τ² inside (0, h): split points
+    cuts = np.empty(4)
+    ncut = 0
+    cuts[ncut] = 0.0
+    ncut += 1
+    qa, qb, qc = 3.0 * c3, 2.0 * c2, c1
+    r1 = -1.0
+    r2 = -1.0
+    if qa != 0.0:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc > 0.0:
+            sq = math.sqrt(disc)
+            qq = -0.5 * (qb + (sq if qb >= 0.0 else -sq))
+            r1 = qq / qa
+            r2 = qc / qq if qq != 0.0 else -1.0
+    elif qb != 0.0:
+        r1 = -qc / qb
+    if r1 > r2:
+        r1, r2 = r2, r1
+    if 0.0 < r1 < hsub:
+        cuts[ncut] = r1
+        ncut += 1
+    if 0.0 < r2 < hsub and r2 != r1:
+        cuts[ncut] = r2
+        ncut += 1
+    cuts[ncut] = hsub
+    ncut += 1
+    best = 1e300
+    for piece in range(ncut - 1):
+        lo = cuts[piece]
+        hi = cuts[piece + 1]
+        if not (_cubic(c0, c1, c2, c3, lo) < 0.0 and _cubic(c0, c1, c2, c3, hi) > 0.0):
+            continue
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break
+            if _cubic(c0, c1, c2, c3, mid) < 0.0:
+                lo = mid
+            else:
+                hi = mid
+        for tau in (lo, hi):
+            acc = 0.0
+            for k in range(n):
+                x = p[k] + tau * (w[k] + (0.5 * tau) * al[k])
+                acc += x * x
+            best = min(best, math.sqrt(acc))
+    return best
+
+
+@_jit
+def hold_min_rows(p, w, al, hsub, out):
+    """:func:`_hold_min` for each row of p, w, α (M, n) into out (M,)."""
+    for m in range(p.shape[0]):
+        out[m] = _hold_min(p[m], w[m], al[m], hsub, p.shape[1])
+
+
 # ---------------------------------------------------------------------- the policy step
 @_inline
 def _law(x, n, mu_bar, r, h, R, ka, out):
@@ -462,7 +556,7 @@ def _objective(a, mu_bar, n, out):
     """u^o = μ̄ a / max(1, ‖a‖) (the action map of eq. 2's objective) into out (n,)."""
     an = max(1.0, _norm(a, n))
     for k in range(n):
-        out[k] = mu_bar * a[k] / an
+        out[k] = mu_bar * (a[k] / an)  # a/‖a‖ first: μ̄·a overflows for huge finite a
 
 
 @_inline
@@ -516,15 +610,16 @@ def _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel):
 @_jit
 def _finish_scene(
     b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
-    step_min, active, avoid, conflict, g_before, S,
+    step_min, active, avoid, conflict, exceeded, g_before, S,
     r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
     obs, reward, terminated, truncated, info, rel, tmp, at_goal, g_after,
 ):  # fmt: skip
     """End of a policy step of scene b: counters, rewards, episode end, infos, observations.
 
-    ``step_min`` is the minimum true distance over the step's substeps; ``active`` (2,) the
-    number of substeps with u^a ≠ 0, ``avoid`` (2,) the max ‖u^a‖/μ̄, ``conflict`` (2,) 1 if
-    the perceived distance was inside h_i."""
+    ``step_min`` is the exact minimum true distance over the step (every hold interval, not
+    only its samples); ``active`` (2,) the number of substeps with u^a ≠ 0, ``avoid`` (2,) the
+    max ‖u^a‖/μ̄, ``conflict`` (2,) 1 if the perceived distance was inside h_i, ``exceeded``
+    (2,) 1 if a measurement error exceeded its declared bound Δ_i."""
     _err_norms(b, q, q_meas, err_norm, n, tmp)
     t[b] += 1
     min_dist[b] = min(min_dist[b], step_min)
@@ -564,23 +659,25 @@ def _finish_scene(
         info[b, i, 5] = 1.0 if dist_end <= Rdet[i] else 0.0
         info[b, i, 6] = at_goal[i]
         info[b, i, 7] = 1.0 if both else 0.0
-        info[b, i, 8] = active[i] / S
-        info[b, i, 9] = avoid[i]
-        info[b, i, 10] = conflict[i]
+        info[b, i, 8] = exceeded[i]
+        info[b, i, 9] = active[i] / S
+        info[b, i, 10] = avoid[i]
+        info[b, i, 11] = conflict[i]
     _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
 
 
 def _step_impl(
     q, v, goal, hist, ptr, q_meas, err_norm, t, min_dist, state, actions,
-    mu_bar, k_gain, Rdet, types, coef, kdel, fpar,
+    mu_bar, k_gain, Rdet, bound, types, coef, kdel, fpar,
     shield_mode, shielded, r_law, h_law, ka,
     S, hsub, r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
-    obs, reward, terminated, truncated, info, sc_vec, sc_agent,
+    obs, reward, terminated, truncated, info, diag, sc_vec, sc_agent,
 ):  # fmt: skip
     """One policy step of every scene (see the module docstring); writes the outputs.
 
-    ``sc_vec`` (B, 8, 3n + 2) and ``sc_agent`` (B, 8, 2) are scratch space, so the loop
-    allocates nothing.
+    ``bound`` (2,) holds the declared Δ_i (1 + :data:`BOUND_RTOL`); ``diag`` (B, 2, 2) gets
+    :data:`DIAG_COLUMNS` per agent. ``sc_vec`` (B, 11, 3n + 2) and ``sc_agent`` (B, 8, 2) are
+    scratch space, so the loop allocates nothing.
     """
     B, n = q.shape[0], q.shape[2]
     H = hist.shape[1]
@@ -591,15 +688,22 @@ def _step_impl(
         ua = sc_vec[b, 3]
         uo = sc_vec[b, 4:6]
         u = sc_vec[b, 6:8]
+        p0 = sc_vec[b, 8]
+        w0 = sc_vec[b, 9]
+        a0 = sc_vec[b, 10]
         frac = sc_agent[b, 0]
         active = sc_agent[b, 1]
         avoid = sc_agent[b, 2]
         conflict = sc_agent[b, 3]
         g_before = sc_agent[b, 4]
+        exceeded = sc_agent[b, 7]
         for i in range(2):
             active[i] = 0.0
             avoid[i] = 0.0
             conflict[i] = 0.0
+            exceeded[i] = 0.0
+            diag[b, i, 0] = 0.0
+            diag[b, i, 1] = 0.0
         _begin_scene(b, q, goal, actions, mu_bar, n, uo, g_before, rel)
         step_min = 1e300  # finite: the kernel assumes no inf operands
         for k in range(n):
@@ -620,24 +724,43 @@ def _step_impl(
                 factor = max(1.0 - frac[i], 0.0)
                 for k in range(n):
                     u[i, k] = factor * uo[i, k] + ua[k] - k_gain[i] * v[b, i, k]
+            for k in range(n):
+                p0[k] = q[b, 0, k] - q[b, 1, k]
+                w0[k] = v[b, 0, k] - v[b, 1, k]
+                a0[k] = u[0, k] - u[1, k]
             slot = (ptr + sub + 1) % H
             _advance_scene(b, q, v, u, hist, slot, hsub, n)
             _measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, state, q_meas,
                            err_norm, d, tmp)  # fmt: skip
+            _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, tmp)
             for k in range(n):
                 rel[k] = q[b, 0, k] - q[b, 1, k]
             dist = _pnorm(rel, n)
-            step_min = min(step_min, dist)
+            step_min = min(step_min, dist, _hold_min(p0, w0, a0, hsub, n))
             for i in range(2):
                 if frac[i] > 0:
                     active[i] += 1.0
                 avoid[i] = max(avoid[i], min(frac[i], 1.0))
         _finish_scene(
             b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
-            step_min, active, avoid, conflict, g_before, S,
+            step_min, active, avoid, conflict, exceeded, g_before, S,
             r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
             obs, reward, terminated, truncated, info, rel, tmp, sc_agent[b, 5], sc_agent[b, 6],
         )  # fmt: skip
+
+
+@_inline
+def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, tmp):
+    """Run-time checks after a substep of scene b: ‖d_i‖ = ‖q̂_j − q_j‖ against the declared
+    bound (``exceeded``), and the step's largest error and speed into ``diag``."""
+    for i in range(2):
+        for k in range(n):
+            tmp[k] = q_meas[b, i, k] - q[b, 1 - i, k]
+        e = _pnorm(tmp, n)
+        if e > bound[i]:
+            exceeded[i] = 1.0
+        diag[b, i, 0] = max(diag[b, i, 0], e)
+        diag[b, i, 1] = max(diag[b, i, 1], _pnorm(v[b, i], n))
 
 
 # ---- the same pieces row by row, for the NumPy path (user-defined models or controllers)
@@ -658,9 +781,18 @@ def advance_rows(q, v, u, hist, slot, hsub):
 
 
 @_jit
+def check_rows(q, v, q_meas, bound, exceeded, diag):
+    """:func:`_check_scene` for every scene: exceeded (B, 2), diag (B, 2, 2)."""
+    n = q.shape[2]
+    tmp = np.empty(n)
+    for b in range(q.shape[0]):
+        _check_scene(b, q, v, q_meas, bound, n, exceeded[b], diag, tmp)
+
+
+@_jit
 def finish_rows(
     q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet,
-    step_min, active, avoid, conflict, g_before, S,
+    step_min, active, avoid, conflict, exceeded, g_before, S,
     r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
     obs, reward, terminated, truncated, info,
 ):  # fmt: skip
@@ -673,7 +805,7 @@ def finish_rows(
     for b in range(q.shape[0]):
         _finish_scene(
             b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
-            step_min[b], active[b], avoid[b], conflict[b], g_before[b], S,
+            step_min[b], active[b], avoid[b], conflict[b], exceeded[b], g_before[b], S,
             r_star, r_cost, goal_tol, speed_tol, term_on_success, max_cycles, w,
             obs, reward, terminated, truncated, info, rel, tmp, at_goal, g_after,
         )  # fmt: skip

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from pettingzoo.utils.env import AECEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from colav_env.config import EnvConfig
@@ -14,7 +16,19 @@ from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
 from shields.design import Design, InfeasibleDesignError, design
 from shields.law import avoidance_control, check_law_parameters, combined_control, k_a
 
-__all__ = ["AvoidanceShield", "ShieldController", "design_for", "install", "hypothesis_problems"]
+__all__ = [
+    "AvoidanceShield",
+    "ShieldController",
+    "design_for",
+    "install",
+    "hypothesis_problems",
+    "DEFAULT_SPEED_MARGIN",
+]
+
+#: The separating-speed margin [m/s] of :func:`design_for`'s designs: in the worst case each
+#: agent still moves away from the other at more than this when their distance first reaches
+#: r + ε, so the certificate does not rest on a zero slack that rounding could break.
+DEFAULT_SPEED_MARGIN = 0.01
 
 
 class ShieldController:
@@ -68,20 +82,32 @@ class ShieldController:
 
 
 def design_for(env_or_config, **kwargs) -> Design:
-    """Solve (9)–(10) for an env's own μ_i, η_i, R_i, r* and the Δ_i of its sensing models.
+    """Solve the design for an env's own μ_i, η_i, R_i, r*, the Δ_i of its sensing models and
+    its zero-order hold h = dt/substeps (the sampled-data condition of
+    ``docs/sampled_data.md``), with a separating-speed margin of
+    :data:`DEFAULT_SPEED_MARGIN`.
 
     :param env_or_config: a colav env (possibly wrapped) or its :class:`colav_env.EnvConfig`
-    :param kwargs: passed to :func:`shields.design` (``eps``, ``r``, ``theta_step``)
+    :param kwargs: passed to :func:`shields.design` (``eps``, ``r``, ``theta_step``,
+        ``hold`` — 0 for the paper's continuous-time design —, ``speed_margin``)
     """
     cfg = _config_of(env_or_config)
-    return design(
-        mu=tuple(a.mu for a in cfg.agents),
-        eta=tuple(a.eta for a in cfg.agents),
-        delta=cfg.delta,
-        R=tuple(a.R for a in cfg.agents),
-        r_star=cfg.r_star,
-        **kwargs,
+    kwargs.setdefault("hold", cfg.h)
+    kwargs.setdefault("speed_margin", DEFAULT_SPEED_MARGIN)
+    return _cached_design(
+        tuple(a.mu for a in cfg.agents),
+        tuple(a.eta for a in cfg.agents),
+        tuple(cfg.delta),
+        tuple(a.R for a in cfg.agents),
+        cfg.r_star,
+        tuple(sorted(kwargs.items())),
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_design(mu, eta, delta, R, r_star, kwargs) -> Design:
+    """:func:`shields.design` memoised (designs are immutable; envs are built often)."""
+    return design(mu=mu, eta=eta, delta=delta, R=R, r_star=r_star, **dict(kwargs))
 
 
 def _config_of(env_or_config) -> EnvConfig:
@@ -97,9 +123,25 @@ def hypothesis_problems(config: EnvConfig, d: Design, shielded=(True, True)) -> 
     """The hypotheses of Theorem 4.1 that an env with ``config`` and design ``d`` violates.
 
     Checked: Δ_i(env) ≤ Δ_i(design); μ_i, η_i of the design are the env's;
-    R_i > r̄_i + Δ_i; r ≥ r*; both agents shielded. (Starts are checked at reset.)
+    R_i > r̄_i + Δ_i; r ≥ r*; both agents shielded; and the env's zero-order hold
+    h = dt/substeps: the design must have been solved for a hold at least h and satisfy the
+    sampled-data condition at h itself (``docs/sampled_data.md``). (Starts are checked at
+    reset.)
     """
     out = []
+    h = config.h
+    if h > d.hold * (1 + 1e-12):
+        out.append(
+            f"the env's hold h = dt/substeps = {h:.6g} s exceeds the hold the design was "
+            f"solved for ({d.hold:.6g} s{', continuous time' if d.hold == 0 else ''}); solve "
+            f"it with design_for(env) or design(..., hold={h:.6g}), or use more substeps"
+        )
+    else:
+        for why in d.covers_hold(h):
+            out.append(
+                f"the design (solved for hold {d.hold:.6g} s) does not cover the env's hold "
+                f"h = {h:.6g} s: {why}"
+            )
     env_delta = config.delta
     for i, a in enumerate(config.agents):
         if env_delta[i] > d.delta[i] * (1 + 1e-12):
@@ -192,10 +234,16 @@ class AvoidanceShield(BaseParallelWrapper):
         strict: bool = True,
         agents: Sequence[str] | None = None,
     ) -> None:
+        if isinstance(env, AECEnv):
+            raise TypeError(
+                f"AvoidanceShield wraps a colav *parallel* env (colav_v0.parallel_env()), got "
+                f"{type(env).__name__}; for the AEC view shield the parallel env first and "
+                "convert it: pettingzoo.utils.parallel_to_aec(AvoidanceShield(parallel_env()))"
+            )
+        if not isinstance(getattr(env, "unwrapped", None), ColavParallelEnv):
+            raise TypeError(f"AvoidanceShield wraps a colav parallel env, got {env!r}")
         super().__init__(env)
         base = env.unwrapped
-        if not isinstance(base, ColavParallelEnv):
-            raise TypeError(f"AvoidanceShield wraps a colav env, got {type(base).__name__}")
         if getattr(base, "shield", None) is not None:
             raise ValueError("this env already has an AvoidanceShield installed")
         agents = list(base.possible_agents if agents is None else agents)

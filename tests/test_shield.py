@@ -456,7 +456,9 @@ def test_design_exposed_and_solved_from_the_env_by_default():
 
 def test_an_explicit_design_is_used():
     env = colav_v0.parallel_env()
-    d = design(mu=(50, 60), eta=(4, 5), delta=(1.5, 1.5), R=(5.5, 5.5), r_star=1.0, r=2.33)
+    d = design(
+        mu=(50, 60), eta=(4, 5), delta=(1.5, 1.5), R=(5.5, 5.5), r_star=1.0, r=2.33, hold=0.005
+    )
     sh = AvoidanceShield(env, design=d)
     assert sh.design is d
     assert env.core.r == 2.33 and env.core.hypothesis_radius == max(d.r_bar)
@@ -479,7 +481,12 @@ VIOLATIONS = {
     "R": ({"R": (4.0, 4.0)}, r"R_0 = 4 m must exceed r_bar_0 \+ Delta_0"),
     "mu": ({"mu": (60.0, 60.0), "eta": (4.0, 5.0)}, r"agent_0: env mu = 60.*design's mu = 50"),
     "eta": ({"eta": (4.0, 4.0)}, r"agent_1: env mu = 60, eta = 4 differ.*eta = 5"),
-    "r_star": ({"r_star": 2.5, "r": 3.0}, r"design r = 2.29 m is below the env's r_star = 2.5"),
+    "r_star": ({"r_star": 2.5, "r": 3.0}, r"design r = 2.3\d* m is below the env's r_star = 2.5"),
+    "hold": (
+        {"substeps": 5},
+        r"env's hold h = dt/substeps = 0.01 s exceeds the hold the design was solved for "
+        r"\(0.005 s\)",
+    ),
 }
 
 
