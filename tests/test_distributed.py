@@ -218,47 +218,72 @@ class TestOnALocalCluster:
         assert isinstance(info.value, ray.exceptions.RayTaskError)
 
     def test_ctrl_c_keeps_the_finished_chunks_when_partial_results_are_allowed(self, monkeypatch):
-        real_wait, calls = ray.wait, []
+        real_wait, first, state = ray.wait, [], {"done": False}
 
-        def wait_then_interrupt(*args, **kwargs):  # Ctrl-C after the first chunk finished
-            calls.append(1)
-            if len(calls) > 1:
+        def wait_then_interrupt(pending, **kwargs):  # Ctrl-C once the first chunk finished
+            if not first:
+                first.append(pending[0])
+            if state["done"]:
                 raise KeyboardInterrupt
-            return real_wait(*args, **kwargs)
+            ready, rest = real_wait(pending, **kwargs)
+            state["done"] = first[0] in ready
+            return ready, rest
 
         monkeypatch.setattr(ray, "wait", wait_then_interrupt)
         kw = dict(policy="goal", episodes=9, seed=3, max_cycles=40)
         got, res = dist.evaluate_on_ray(None, chunks=3, allow_partial=True, **kw)
         monkeypatch.undo()
-        assert got["partial"] and res.partial and got["episodes"] == len(res.seed) == 3
-        want, _ = ev.evaluate(**{**kw, "episodes": 3, "seed": int(res.seed[0])})
+        assert got["partial"] and res.partial
+        # the finished chunks from the first on: seeds 3 … 3 + k - 1, nothing after a gap
+        k = got["episodes"]
+        assert k in (3, 6) and len(res.seed) == k and got["seeds"] == [3, 3 + k - 1]
+        np.testing.assert_array_equal(res.seed, 3 + np.arange(k))
+        want, _ = ev.evaluate(**{**kw, "episodes": k})
         assert got["min_distance"] == want["min_distance"]
+        assert got["mean_return"] == want["mean_return"]
         with pytest.raises(KeyboardInterrupt):
-            calls.clear()
+            first.clear()
+            state["done"] = False
             monkeypatch.setattr(ray, "wait", wait_then_interrupt)
             dist.evaluate_on_ray(None, chunks=3, **kw)
 
     def test_trained_policy_files_are_shipped_to_the_workers(self, tmp_path):
         pytest.importorskip("stable_baselines3")
-        from train import ppo
-
-        args = ppo.Args(out=str(tmp_path), n_scenes=2, max_cycles=20, net_arch=[8], threads=1)
-        venv = ppo.make_env(args, seed=0)
         from stable_baselines3 import PPO
         from stable_baselines3.common.vec_env import VecNormalize
 
-        venv = VecNormalize(venv)
-        PPO("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0, device="cpu").save(
-            tmp_path / "model.zip"
-        )
+        from train import artefacts as art
+        from train import ppo
+
+        args = ppo.Args(out=str(tmp_path), n_scenes=2, max_cycles=20, net_arch=[8], threads=1)
+        venv = VecNormalize(ppo.make_env(args, seed=0))
+        venv.obs_rms.mean += 0.25  # statistics that matter
+        sb3 = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0, device="cpu",
+                  policy_kwargs={"net_arch": [8]})  # fmt: skip
+        run_dir = tmp_path / "run"
+        art.save_policy(run_dir / art.POLICY_FILE, sb3.policy, net_arch=[8])
+        art.save_normalizer(run_dir / art.NORMALIZER_FILE, venv)
+        small = dict(episodes=6, seed=5, n_scenes=3, max_cycles=30)
+        want, want_res = ev.evaluate(policy=str(run_dir), **small)
+        got, got_res = dist.evaluate_on_ray(None, chunks=2, policy=str(run_dir), **small)
+        assert got == want
+        assert got["config"]["policy"] == str(run_dir)  # not the worker's temporary copy
+        assert_same_results(got_res, want_res)
+
+        # the SB3 pickles only when trusted, locally and on Ray alike
+        sb3.save(tmp_path / "model.zip")
         venv.save(str(tmp_path / "vecnormalize.pkl"))
         model = str(tmp_path / "model.zip")
-        small = dict(episodes=6, seed=5, n_scenes=3, max_cycles=30)
-        want, want_res = ev.evaluate(policy=model, **small)
-        got, got_res = dist.evaluate_on_ray(None, chunks=2, policy=model, **small)
+        with pytest.raises(ValueError, match="--trust-pickle"):
+            dist.evaluate_on_ray(None, chunks=2, policy=model, **small)
+        want, want_res = ev.evaluate(policy=model, trust_pickle=True, **small)
+        got, got_res = dist.evaluate_on_ray(None, chunks=2, policy=model, trust_pickle=True,
+                                            **small)  # fmt: skip
         assert got == want
-        assert got["config"]["policy"] == model  # not the worker's temporary copy
         assert_same_results(got_res, want_res)
+        # the same weights give the same episodes whichever format carried them
+        np.testing.assert_array_equal(got_res.ep_return, ev.evaluate(policy=str(run_dir),
+                                      **small)[1].ep_return)  # fmt: skip
 
 
 # ------------------------------------------------------------------ joining a running cluster

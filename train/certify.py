@@ -2,13 +2,16 @@
 probability from many episodes.
 
     python -m train.certify --policy aggressive --episodes 300000 --json cert.json
-    python -m train.certify --policy runs/shielded/model.zip --episodes 100000
+    python -m train.certify --policy runs/shielded --episodes 100000
 
 With k events in n independent episodes the one-sided Clopper–Pearson bound p_hi satisfies
 P(Binomial(n, p_hi) ≤ k) = 1 − confidence; for k = 0 it is 1 − (1 − confidence)^(1/n) ≈ 3/n
 at 95%, so 3·10^5 clean episodes bound the rate below 1e-5. Episode e is seeded
 ``seed + e``: runs are reproducible and may be split (``--ray``) without changing totals.
-Ctrl-C writes what finished, marked ``"partial": true``.
+SIGINT (Ctrl-C) and SIGTERM alike stop the run: the certificate of the episodes that
+finished — seeds ``seed … seed + k − 1``, the longest finished run from the first, so which
+episodes count never depends on how they ended — is written (atomically), marked
+``"partial": true``, and the exit status is 128 + the signal (130, 143).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ def certify(
     progress: bool = True,
     ray: str | None = None,
     ray_chunks: int | None = None,
+    trust_pickle: bool = False,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
     """Run the shielded episodes and return the certificate (a JSON-ready dict).
@@ -56,7 +60,7 @@ def certify(
     """
     t0 = time.perf_counter()
     kwargs = dict(policy=policy, shield=True, episodes=episodes, seed=seed, n_scenes=n_scenes,
-                  max_cycles=max_cycles, **env_kwargs)  # fmt: skip
+                  max_cycles=max_cycles, trust_pickle=trust_pickle, **env_kwargs)  # fmt: skip
     if ray is not None:
         from train.distributed import maybe_ray
 
@@ -79,7 +83,8 @@ def certify(
         "min_distance": summary["min_distance"],
         "r": summary["r"],
         "r_star": summary["r_star"],
-        "seeds": [seed, seed + episodes - 1],
+        "seeds": [int(res.seed[0]), int(res.seed[-1])],  # the episodes actually counted
+        "seeds_requested": [seed, seed + episodes - 1],
         "max_cycles": max_cycles,
         "wall_s": time.perf_counter() - t0,
         "config": summary["config"],
@@ -87,8 +92,21 @@ def certify(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.certify", description=__doc__.split("\n")[0])
-    p.add_argument("--policy", default="aggressive", help="random, goal, aggressive or a .zip")
+    p = argparse.ArgumentParser(
+        prog="python -m train.certify",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--policy",
+        default="aggressive",
+        help="random, goal, aggressive or a train.ppo run directory (see train.evaluate)",
+    )
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="allow pickled policies (SB3 .zip, RLlib checkpoints): only from trusted sources",
+    )
     p.add_argument("--episodes", type=int, default=300_000)
     p.add_argument("--seed", type=int, default=0, help="episode e uses seed + e")
     p.add_argument("--n-scenes", type=int, default=4096, help="episodes run in parallel")
@@ -106,30 +124,43 @@ def main(argv: list[str] | None = None) -> int:
 
     add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
     a = p.parse_args(argv)
-    try:
-        if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
-            raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
-        cert = certify(policy=a.policy, episodes=a.episodes, seed=a.seed, n_scenes=a.n_scenes,
-                       max_cycles=a.max_cycles, confidence=a.confidence, progress=a.progress,
-                       ray=a.ray, ray_chunks=a.ray_chunks, scenario=a.scenario)  # fmt: skip
-    except (ValueError, ConnectionError) as exc:
-        print(f"train.certify: {exc}", file=sys.stderr)
-        return 2
-    c = int(100 * a.confidence)
-    print(f"{cert['episodes']} episodes{' (PARTIAL)' if cert['partial'] else ''} of "
-          f"{a.policy} behind the shield in {cert['wall_s']:.1f} s")  # fmt: skip
-    print(
-        f"collisions (<= r* = {cert['r_star']:g} m): {cert['collisions']}, "
-        f"P(collision) <= {cert['collision_upper_bound']:.3g} ({c}% Clopper-Pearson)"
-    )
-    print(
-        f"Omega violations (<= r = {cert['r']:.3f} m): {cert['violations']}, "
-        f"P(violation) <= {cert['violation_upper_bound']:.3g}; "
-        f"min distance {cert['min_distance']['min']:.3f} m"
-    )
-    if a.json:
-        atomic_write_json(a.json, cert)
-    return 0
+    from train.cli import Interrupts
+
+    with Interrupts() as stop:
+        try:
+            if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
+                raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
+            cert = certify(policy=a.policy, episodes=a.episodes, seed=a.seed,
+                           n_scenes=a.n_scenes, max_cycles=a.max_cycles,
+                           confidence=a.confidence, progress=a.progress, ray=a.ray,
+                           ray_chunks=a.ray_chunks, trust_pickle=a.trust_pickle,
+                           scenario=a.scenario)  # fmt: skip
+        except (ValueError, ConnectionError) as exc:
+            print(f"train.certify: {exc}", file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, RuntimeError) as exc:
+            if stop.signum is None and isinstance(exc, RuntimeError):
+                raise
+            print(f"train.certify: {stop.name or 'interrupted'} before any episode finished; "
+                  "nothing written", file=sys.stderr)  # fmt: skip
+            return stop.exit_code()
+        if a.json:  # first: a second signal must not cost the certificate
+            atomic_write_json(a.json, cert)
+        c = int(100 * a.confidence)
+        lo, hi = cert["seeds"]
+        why = f" PARTIAL ({stop.name or 'interrupted'})" if cert["partial"] else ""
+        print(f"{cert['episodes']} episodes (seeds {lo}…{hi}){why} of "
+              f"{a.policy} behind the shield in {cert['wall_s']:.1f} s")  # fmt: skip
+        print(
+            f"collisions (<= r* = {cert['r_star']:g} m): {cert['collisions']}, "
+            f"P(collision) <= {cert['collision_upper_bound']:.3g} ({c}% Clopper-Pearson)"
+        )
+        print(
+            f"Omega violations (<= r = {cert['r']:.3f} m): {cert['violations']}, "
+            f"P(violation) <= {cert['violation_upper_bound']:.3g}; "
+            f"min distance {cert['min_distance']['min']:.3f} m"
+        )
+    return stop.exit_code() if cert["partial"] else 0
 
 
 if __name__ == "__main__":

@@ -6,9 +6,10 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import signal
 import textwrap
 
-__all__ = ["field_docs", "dataclass_parser"]
+__all__ = ["field_docs", "dataclass_parser", "given_fields", "Interrupts"]
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -33,12 +34,14 @@ _SCALARS = {"int": int, "float": float, "str": str}
 def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.ArgumentParser:
     """An ``ArgumentParser`` with one ``--flag`` per field of the ``Args`` dataclass ``cls``.
 
-    Field docstrings become the help; ``bool`` fields get ``--x/--no-x``; ``T | None``
-    fields take a ``T``; ``list[T]`` and ``tuple[T, ...]`` fields take one or more ``T``.
-    Parse with ``cls(**vars(parser.parse_args(argv)))``.
+    Field docstrings become the help, followed by the default; ``bool`` fields get
+    ``--x/--no-x``; ``T | None`` fields take a ``T``; ``list[T]`` and ``tuple[T, ...]``
+    fields take one or more ``T``. Parse with ``cls(**vars(parser.parse_args(argv)))``.
     """
     docs = field_docs(cls)
-    p = argparse.ArgumentParser(prog=prog, description=description)
+    p = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
@@ -52,3 +55,54 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
         else:
             p.add_argument(flag, type=_SCALARS[kind], default=default, help=doc)
     return p
+
+
+def given_fields(parser: argparse.ArgumentParser, argv: list[str] | None) -> set[str]:
+    """The fields whose flags ``argv`` spells out (not left at their defaults).
+
+    :param parser: a parser from :func:`dataclass_parser` (not modified)
+    :param argv: the arguments (``None``: ``sys.argv[1:]``)
+    """
+    import copy
+
+    bare = copy.deepcopy(parser)
+    for action in bare._actions:
+        action.default = argparse.SUPPRESS
+    return set(vars(bare.parse_args(argv)))
+
+
+class Interrupts:
+    """Within ``with Interrupts() as it:``, SIGTERM is raised as ``KeyboardInterrupt`` like
+    SIGINT, so a CLI that keeps the finished work on Ctrl-C does the same when a job
+    scheduler or ``kill`` stops it. ``it.signum`` is the signal that arrived (``None`` if
+    none); :meth:`exit_code` is the conventional 128 + signum. The old handlers are back on
+    exit. Use it in CLIs only (the main thread), never in library code.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, object] = {}
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    def __enter__(self) -> Interrupts:
+        for s in self.SIGNALS:
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+
+    @property
+    def name(self) -> str:
+        return "" if self.signum is None else signal.Signals(self.signum).name
+
+    def exit_code(self) -> int:
+        """128 + the signal's number (130 for SIGINT, 143 for SIGTERM); 130 if none was
+        recorded (a ``KeyboardInterrupt`` raised otherwise)."""
+        return 128 + (self.signum if self.signum is not None else signal.SIGINT)

@@ -100,6 +100,7 @@ def train_both(args: Args, out: Path) -> dict[str, Any]:
             "--max-cycles", str(args.max_cycles),
             "--threads", "1",
             "--no-progress-bar",
+            "--overwrite",  # a re-run of the demo replaces its own earlier training
         ]  # fmt: skip
         print("$ " + " ".join(cmd[1:]), flush=True)
         procs[name] = (subprocess.Popen(cmd), time.perf_counter())
@@ -147,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     # 1. training
     training = train_both(args, out)
     learning_curves(out, {k: v["dir"] for k, v in training.items()})
-    model = {k: str(Path(v["dir"]) / "model.zip") for k, v in training.items()}
+    model = {k: v["dir"] for k, v in training.items()}  # policy.safetensors + vecnormalize.json
 
     # 2. evaluation: the same episode seeds for every run
     plan = {

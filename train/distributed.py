@@ -23,7 +23,8 @@ Address (``address`` argument, the CLIs' ``--ray [ADDRESS]``):
   or the newest cluster on this machine) or ``ray://HOST:10001`` (Ray Client). This
   checkout's ``colav_env``, ``shields`` and ``train`` packages are shipped to the workers
   (``runtime_env`` ``py_modules``); their Python dependencies must be installed on every
-  node. A trained ``model.zip`` (with its ``vecnormalize.pkl``) is shipped too, so no
+  node. A trained policy (``policy.safetensors`` with its ``vecnormalize.json``; with
+  ``trust_pickle`` an SB3 ``model.zip`` with its ``vecnormalize.pkl``) is shipped too, so no
   shared file system is needed.
 
 Joining by address uses token authentication when ``RAY_AUTH_MODE=token`` or, if that is
@@ -39,9 +40,11 @@ and for joining one at a loopback address. Set it for ``ray start`` too::
         --port=6379 --include-dashboard=false --disable-usage-stats
 
 With ``progress=True`` a bar counts finished chunks; with ``allow_partial=True`` Ctrl-C
-cancels the running chunks and returns the finished ones (``partial``). If Ray is already
-initialised (e.g. inside :func:`ray_session`), that connection is used and ``address`` is
-ignored.
+cancels the running chunks and returns the finished chunks from the first up to the first
+unfinished one (``partial``; later finished chunks are dropped, as
+:func:`train.evaluate.run_episodes` drops episodes after the first unfinished one). If Ray
+is already initialised (e.g. inside :func:`ray_session`), that connection is used and
+``address`` is ignored.
 """
 
 from __future__ import annotations
@@ -266,17 +269,14 @@ def concat_results(parts: list[EpisodeResults]) -> EpisodeResults:
     return EpisodeResults(**joined)
 
 
-def _policy_payload(policy: str) -> dict[str, bytes] | None:
+def _policy_payload(policy: str, trust_pickle: bool) -> dict[str, bytes] | None:
     """A trained policy's files as bytes, to rebuild on a worker without a shared disk."""
-    from train.policies import BUILTIN
+    from train.evaluate import policy_files
 
-    if policy in BUILTIN:
+    files = policy_files(policy, trust_pickle=trust_pickle)
+    if files is None:
         return None
-    model = Path(policy)
-    return {
-        "model.zip": model.read_bytes(),
-        "vecnormalize.pkl": model.with_name("vecnormalize.pkl").read_bytes(),
-    }
+    return {name: path.read_bytes() for name, path in files.items()}
 
 
 def _use_assigned_cpus() -> None:
@@ -302,7 +302,8 @@ def _run_chunk(
     with tempfile.TemporaryDirectory(prefix="colav-policy-") as tmp:
         for name, data in payload.items():
             Path(tmp, name).write_bytes(data)
-        return evaluate(**{**kwargs, "policy": str(Path(tmp, "model.zip"))})
+        spec = Path(tmp, "model.zip") if "model.zip" in payload else Path(tmp)
+        return evaluate(**{**kwargs, "policy": str(spec)})
 
 
 def evaluate_on_ray(
@@ -334,8 +335,9 @@ def evaluate_on_ray(
     from colav_env.config import make_config
 
     env_kwargs = {k: v for k, v in evaluate_kwargs.items() if k not in own}
-    load_policy(policy, make_config(**env_kwargs), seed)
-    payload = _policy_payload(policy)
+    trust_pickle = bool(args.get("trust_pickle", False))
+    load_policy(policy, make_config(**env_kwargs), seed, trust_pickle=trust_pickle)
+    payload = _policy_payload(policy, trust_pickle)
 
     with ray_session(address):
         if chunks is None:
@@ -358,7 +360,8 @@ def evaluate_on_ray(
             for e0, n in bounds
         ]
         done = _wait(refs, [n for _, n in bounds], progress, bool(args.get("allow_partial")))
-        outs = [ray.get(ref) for ref in refs if ref in done]
+        prefix = refs[: next((i for i, r in enumerate(refs) if r not in done), len(refs))]
+        outs = [ray.get(ref) for ref in prefix]  # the finished chunks from the first on
         if not outs:
             raise RuntimeError("interrupted before any chunk finished")
         partial = len(outs) < len(refs)
@@ -383,6 +386,8 @@ def evaluate_on_ray(
             summary[key] = value
     if "partial" in summary:
         summary["partial"] = res.partial
+    if "seeds" in summary:
+        summary["seeds"] = [int(res.seed[0]), int(res.seed[-1])]
     summary["config"] = {**first["config"], "seed": seed}
     if "policy" in summary["config"]:  # not a worker's temporary copy of a trained policy
         summary["config"]["policy"] = policy

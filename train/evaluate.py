@@ -1,7 +1,7 @@
 """Evaluate a policy on colav, shielded or not: collision rate with exact intervals.
 
     python -m train.evaluate --policy aggressive --shield --episodes 1000 --json out.json
-    python -m train.evaluate --policy runs/shielded/model.zip --no-shield --episodes 1000
+    python -m train.evaluate --policy runs/shielded --no-shield --episodes 1000
     python -m train.evaluate --policy goal --error-scale 2.0 --shield   # outside the theorem
 
 Episode e runs the scene ``colav_v0.parallel_env(...).reset(seed=seed + e)`` would give, so
@@ -67,35 +67,137 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
 
 
 # ---------------------------------------------------------------------- policies
-class TrainedPolicy:
-    """An SB3 model saved by :mod:`train.ppo`, with the observation statistics beside it.
+#: rows per forward pass of a trained network: every call has this shape, so an episode's
+#: action does not depend on how many scenes share its batch (torch's CPU kernels round
+#: small batches differently; measured here below 8 rows)
+FORWARD_BLOCK = 256
 
-    Called on observations (..., obs_dim), returns deterministic actions (..., n) batched
-    through the network in one forward pass.
+#: what ``--policy`` accepts, for error messages
+POLICY_FORMATS = (
+    "random, goal, aggressive; a train.ppo run directory DIR or DIR/policy.safetensors "
+    "(or DIR/checkpoints/step_N), with vecnormalize.json beside it; with --trust-pickle "
+    "also a stable-baselines3 model .zip (vecnormalize.pkl beside it) or a train.rllib_ppo "
+    "checkpoint directory. TorchRL/BenchMARL policies (train.torchrl_mappo's policy.pt, "
+    "BenchMARL experiment folders) are not loaded by train.evaluate"
+)
+
+
+def forward_in_blocks(fn: Callable[[np.ndarray], np.ndarray], flat: np.ndarray) -> np.ndarray:
+    """``fn`` over (M, obs_dim) rows in blocks of :data:`FORWARD_BLOCK` (the last zero-padded),
+    so each row's result is computed in a call of the same shape whatever M is."""
+    out = []
+    for i in range(0, len(flat), FORWARD_BLOCK):
+        block = flat[i : i + FORWARD_BLOCK]
+        n = len(block)
+        if n < FORWARD_BLOCK:
+            block = np.concatenate(
+                [block, np.zeros((FORWARD_BLOCK - n, flat.shape[1]), block.dtype)]
+            )
+        out.append(np.asarray(fn(block))[:n])
+    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
+
+
+def _sb3_actions(policy, obs: np.ndarray) -> np.ndarray:
+    """Deterministic actions of an SB3 ``ActorCriticPolicy`` (clipped as ``predict`` does)."""
+    import torch
+
+    with torch.no_grad():
+        act = policy._predict(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)
+    low, high = policy.action_space.low, policy.action_space.high
+    return np.clip(act.numpy(), low, high).astype(np.float32)
+
+
+class SafePolicy:
+    """A policy saved by :mod:`train.ppo` as ``policy.safetensors`` + ``vecnormalize.json``
+    (no pickle: see :mod:`train.artefacts`), deterministic and batched.
+
+    Called on observations (..., obs_dim), returns actions (..., n).
+
+    :param path: the run (or checkpoint) directory, or its ``policy.safetensors``
     """
 
     def __init__(self, path: str | Path) -> None:
+        from train import artefacts as art
+
+        path = Path(path)
+        directory = path.parent if path.suffix == ".safetensors" else path
+        self.policy = art.load_policy_file(directory / art.POLICY_FILE)
+        self.normalizer = art.obs_normalizer(directory / art.NORMALIZER_FILE)
+        if self.normalizer.mean.shape[0] != self.policy.observation_space.shape[0]:
+            raise art.ArtefactError(
+                directory / art.NORMALIZER_FILE,
+                f"statistics for {self.normalizer.mean.shape[0]} observation entries, the "
+                f"policy takes {self.policy.observation_space.shape[0]}",
+            )
+        self.path = str(directory)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        flat = self.normalizer.normalize_obs(obs.reshape(-1, obs.shape[-1]))
+        act = forward_in_blocks(lambda o: _sb3_actions(self.policy, o), flat)
+        return act.reshape(obs.shape[:-1] + (-1,))
+
+
+class TrainedPolicy:
+    """A stable-baselines3 ``model.zip`` with its ``vecnormalize.pkl`` beside it.
+
+    Both files are pickles that run code when loaded: only for files from a trusted source
+    (``--trust-pickle``). Called on observations (..., obs_dim), returns deterministic actions
+    (..., n).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        import zipfile
+
         from stable_baselines3 import PPO
+
+        from train.artefacts import ArtefactError
 
         path = Path(path)
         if not path.is_file():
-            raise ValueError(f"no model file {path}")
-        self.model = PPO.load(str(path), device="cpu")
+            raise ArtefactError(path, "no such model file")
+        if not zipfile.is_zipfile(path):
+            size = path.stat().st_size
+            raise ArtefactError(path, f"not a zip archive ({size} bytes): truncated or no model")
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+        if "data" not in names or "policy.pth" not in names:
+            raise ArtefactError(path, f"a zip, but no stable-baselines3 model (holds {names[:5]})")
         vn_path = path.with_name("vecnormalize.pkl")
         if not vn_path.is_file():
-            raise ValueError(f"{path} needs its observation statistics {vn_path} beside it")
-        with vn_path.open("rb") as fh:
-            self.normalizer = pickle.load(fh)
+            raise ArtefactError(vn_path, f"no such file: {path} needs its observation statistics")
+        try:
+            self.model = PPO.load(str(path), device="cpu")
+        except (zipfile.BadZipFile, KeyError, ValueError, RuntimeError, EOFError, OSError,
+                pickle.UnpicklingError) as exc:  # fmt: skip
+            raise ArtefactError(path, f"unreadable model ({type(exc).__name__}: {exc})") from None
+        try:
+            with vn_path.open("rb") as fh:
+                self.normalizer = pickle.load(fh)
+        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
+            raise ArtefactError(vn_path, f"unreadable ({type(exc).__name__}: {exc})") from None
         self.path = str(path)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        flat = obs.reshape(-1, obs.shape[-1])
-        act, _ = self.model.predict(self.normalizer.normalize_obs(flat), deterministic=True)
-        return np.asarray(act, dtype=np.float32).reshape(obs.shape[:-1] + (-1,))
+        flat = self.normalizer.normalize_obs(obs.reshape(-1, obs.shape[-1])).astype(np.float32)
+        act = forward_in_blocks(lambda o: _sb3_actions(self.model.policy, o), flat)
+        return act.reshape(obs.shape[:-1] + (-1,))
 
 
-def load_policy(spec: str, config: EnvConfig, seed: int) -> Callable[[np.ndarray], np.ndarray]:
-    """A batched policy from a name (``random``, ``goal``, ``aggressive``) or a model path."""
+def _pickle_refused(spec: str, what: str) -> ValueError:
+    return ValueError(
+        f"--policy {spec}: {what}, a pickle that runs code when loaded; pass --trust-pickle "
+        "only if it comes from a trusted source, or evaluate the run directory (policy."
+        "safetensors + vecnormalize.json) train.ppo writes beside it"
+    )
+
+
+def load_policy(
+    spec: str, config: EnvConfig, seed: int, *, trust_pickle: bool = False
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A batched policy from a name (``random``, ``goal``, ``aggressive``) or a saved policy
+    (see :data:`POLICY_FORMATS`); pickled formats only with ``trust_pickle``."""
+    from train import artefacts as art
+
     if spec == "random":
         return EpisodeRandomPolicy(seed)
     if spec == "goal":
@@ -103,9 +205,57 @@ def load_policy(spec: str, config: EnvConfig, seed: int) -> Callable[[np.ndarray
         return lambda obs: goal_policy(obs, mu_bar=mu_bar)
     if spec == "aggressive":
         return BUILTIN["aggressive"]
-    if spec.endswith(".zip") or Path(spec).is_file():
-        return TrainedPolicy(spec)
-    raise ValueError(f"--policy must be random, goal, aggressive or a model .zip, got {spec!r}")
+    path = Path(spec)
+    if path.suffix in (".zip", ".pkl"):
+        if not trust_pickle:
+            raise _pickle_refused(spec, "a stable-baselines3 file")
+        return TrainedPolicy(path.with_suffix(".zip") if path.suffix == ".pkl" else path)
+    if path.suffix in (".pt", ".pth"):
+        raise art.ArtefactError(
+            path,
+            f"a torch file (train.torchrl_mappo's policy.pt?); --policy takes {POLICY_FORMATS}",
+        )
+    if path.suffix == ".safetensors" or art.is_policy_dir(path):
+        return SafePolicy(path)
+    if path.is_dir() and (path / "learner_group").is_dir():
+        if not trust_pickle:
+            raise _pickle_refused(spec, "an RLlib checkpoint")
+        from train.rllib_ppo import RLlibPolicy
+
+        return RLlibPolicy(path)
+    if path.is_dir() and (path / "checkpoints" / art.LATEST_FILE).is_file():
+        raise art.ArtefactError(
+            path, "a train.ppo run without its final policy.safetensors (interrupted?): "
+            f"evaluate {path / 'checkpoints'}/step_N"
+        )  # fmt: skip
+    if path.exists():
+        raise art.ArtefactError(path, f"not a policy; --policy takes {POLICY_FORMATS}")
+    raise ValueError(
+        f"--policy {spec!r}: no such file or built-in; --policy takes {POLICY_FORMATS}"
+    )
+
+
+def policy_files(spec: str, *, trust_pickle: bool = False) -> dict[str, Path] | None:
+    """The files a saved policy consists of (name -> path), to ship to another machine;
+    ``None`` for a built-in. The rebuilt policy is ``load_policy(directory / first name)``."""
+    from train import artefacts as art
+    from train.policies import BUILTIN
+
+    if spec in BUILTIN or spec in ("random", "goal", "aggressive"):
+        return None
+    path = Path(spec)
+    if path.suffix in (".zip", ".pkl"):
+        if not trust_pickle:
+            raise _pickle_refused(spec, "a stable-baselines3 file")
+        zip_path = path.with_suffix(".zip")
+        return {"model.zip": zip_path, "vecnormalize.pkl": zip_path.with_name("vecnormalize.pkl")}
+    directory = path.parent if path.suffix == ".safetensors" else path
+    if art.is_policy_dir(directory):
+        return {
+            art.POLICY_FILE: directory / art.POLICY_FILE,
+            art.NORMALIZER_FILE: directory / art.NORMALIZER_FILE,
+        }
+    raise ValueError(f"--policy {spec}: cannot be shipped to Ray workers; use {POLICY_FORMATS}")
 
 
 # ---------------------------------------------------------------------- runs
@@ -178,7 +328,9 @@ def run_episodes(
     :param shielded: which agents apply the shield
     :param record: keep the positions of the first ``record`` episodes
     :param r: Ω radius for violations when unshielded (default: the design's, else config.r)
-    :param allow_partial: on Ctrl-C return the finished episodes (``partial=True``)
+    :param allow_partial: on Ctrl-C (or SIGTERM, in the CLIs) return the finished episodes
+        ``seed … seed + k − 1`` (``partial=True``): the longest run of finished episodes from
+        the first, so which episodes count never depends on how (or how fast) they ended
     :return: the per-episode results and the design used (or ``None``)
     """
     if episodes < 1:
@@ -274,7 +426,11 @@ def run_episodes(
     finally:
         if bar is not None:
             bar.close()
-    keep = np.flatnonzero(finished)
+    # a partial run keeps the finished prefix: episodes still running when interrupted are
+    # the long ones, and keeping later finished ones would bias the sample towards short
+    # (e.g. colliding) episodes
+    k = episodes if finished.all() else int(np.argmin(finished))
+    keep = np.arange(k)
     if not keep.size:
         raise RuntimeError("interrupted before any episode finished")
     results = EpisodeResults(
@@ -333,7 +489,8 @@ def summarize(res: EpisodeResults, *, r: float, r_star: float) -> dict[str, Any]
             "max": float(ttg.max()) if ttg.size else None,
         },
         "shield_intervention_rate": float(res.shield_intervention.mean()),
-        "mean_return": float(res.ep_return.mean()),
+        # exactly rounded (math.fsum): independent of how the episodes were split or summed
+        "mean_return": math.fsum(res.ep_return.tolist()) / n,
         "r": r,
         "r_star": r_star,
     }
@@ -351,6 +508,7 @@ def evaluate(
     record: int = 0,
     progress: bool = False,
     allow_partial: bool = False,
+    trust_pickle: bool = False,
     **env_kwargs: Any,
 ) -> tuple[dict[str, Any], EpisodeResults]:
     """Evaluate one configuration; returns ``(summary, per-episode results)``.
@@ -371,7 +529,7 @@ def evaluate(
     r = design.r if design is not None else _reference_r(base)
     config = stress_config(base, error_scale)
     shielded = tuple(i != unshielded_agent for i in range(2))
-    pol = load_policy(policy, config, seed)
+    pol = load_policy(policy, config, seed, trust_pickle=trust_pickle)
     res, used = run_episodes(
         config,
         pol,
@@ -388,6 +546,7 @@ def evaluate(
     )
     summary = summarize(res, r=r, r_star=config.r_star)
     summary["partial"] = res.partial
+    summary["seeds"] = [int(res.seed[0]), int(res.seed[-1])]
     summary["config"] = {
         "policy": policy,
         "shield": shield,
@@ -530,9 +689,50 @@ def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, 
 
 
 # ---------------------------------------------------------------------- CLI
+def run_label(
+    policy: str,
+    *,
+    shield: bool,
+    error_scale: float = 1.0,
+    unshielded_agent: int | None = None,
+    scenario: str = "random",
+    max_cycles: int = 300,
+    seed: int = 10_000,
+    default_seed: int = 10_000,
+) -> str:
+    """A run's name, carrying every option that changes the run (defaults left out)."""
+    parts = [policy, "shielded" if shield else "unshielded"]
+    if shield and unshielded_agent is not None:
+        parts.append(f"(agent_{unshielded_agent} unshielded)")
+    if error_scale != 1.0:
+        parts.append(f"errors {error_scale:g}×Δ")
+    if scenario != "random":
+        parts.append(f"scenario {scenario}")
+    if max_cycles != 300:
+        parts.append(f"max_cycles {max_cycles}")
+    if seed != default_seed:
+        parts.append(f"seed {seed}")
+    return " ".join(parts)
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("--policy", default="goal", help="random, goal, aggressive or PATH/model.zip")
+    p = argparse.ArgumentParser(
+        prog="python -m train.evaluate",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--policy",
+        default="goal",
+        help="random, goal, aggressive, or a train.ppo run directory (policy.safetensors); "
+        "see --trust-pickle for SB3 .zip and RLlib checkpoints",
+    )
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint): "
+        "loading them runs any code they hold, so only for files from a trusted source",
+    )
     p.add_argument(
         "--shield",
         action=argparse.BooleanOptionalAction,
@@ -562,53 +762,67 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--md", type=Path, help="write a markdown table here")
     p.add_argument("--figures", type=Path, help="directory for the figures")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
+    from train.cli import Interrupts
     from train.distributed import add_ray_argument, maybe_ray
 
     add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
     a = p.parse_args(argv)
-    try:
-        if a.episodes < 1 or a.n_scenes < 1:
-            raise ValueError("--episodes and --n-scenes must be >= 1")
-        summary, res = maybe_ray(
-            a.ray,  # None: the plain local evaluate(), no Ray at all
-            chunks=a.ray_chunks,
-            policy=a.policy,
-            shield=a.shield,
-            episodes=a.episodes,
-            seed=a.seed,
-            n_scenes=a.n_scenes,
-            error_scale=a.error_scale,
-            unshielded_agent=a.unshielded_agent,
-            record=6 if a.figures else 0,
-            progress=a.progress,
-            scenario=a.scenario,
-            max_cycles=a.max_cycles,
-        )
-    except (ValueError, ConnectionError) as exc:
-        print(f"train.evaluate: {exc}", file=sys.stderr)
-        return 2
-
-    name = f"{a.policy} {'shielded' if a.shield else 'unshielded'}"
-    table = markdown_table({name: summary})
-    print(table, end="")
-    if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(a.json, summary)
-    if a.csv:
-        a.csv.parent.mkdir(parents=True, exist_ok=True)
-        write_csv(a.csv, res)
-    if a.md:
-        a.md.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(a.md, table)
-    if a.figures:
-        figure_min_distance(
-            a.figures / "min_distance.png",
-            {name: res.min_distance},
-            r=summary["r"],
-            r_star=summary["r_star"],
-        )
-        figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name)
-    return 0
+    with Interrupts() as stop:
+        try:
+            if a.episodes < 1 or a.n_scenes < 1:
+                raise ValueError("--episodes and --n-scenes must be >= 1")
+            summary, res = maybe_ray(
+                a.ray,  # None: the plain local evaluate(), no Ray at all
+                chunks=a.ray_chunks,
+                policy=a.policy,
+                shield=a.shield,
+                episodes=a.episodes,
+                seed=a.seed,
+                n_scenes=a.n_scenes,
+                error_scale=a.error_scale,
+                unshielded_agent=a.unshielded_agent,
+                record=6 if a.figures else 0,
+                progress=a.progress,
+                allow_partial=True,  # SIGINT/SIGTERM: keep the finished episodes
+                trust_pickle=a.trust_pickle,
+                scenario=a.scenario,
+                max_cycles=a.max_cycles,
+            )
+        except (ValueError, ConnectionError) as exc:
+            print(f"train.evaluate: {exc}", file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, RuntimeError) as exc:
+            if stop.signum is None and isinstance(exc, RuntimeError):
+                raise
+            print(f"train.evaluate: {stop.name or 'interrupted'} before any episode finished; "
+                  "nothing written", file=sys.stderr)  # fmt: skip
+            return stop.exit_code()
+        # a second signal while writing cannot leave a half-written file: each is atomic
+        name = run_label(a.policy, shield=a.shield, error_scale=a.error_scale,
+                         unshielded_agent=a.unshielded_agent, scenario=a.scenario,
+                         max_cycles=a.max_cycles, seed=a.seed)  # fmt: skip
+        if summary["partial"]:
+            lo, hi = summary["seeds"]
+            print(f"train.evaluate: {stop.name or 'interrupted'}: PARTIAL, {summary['episodes']} "
+                  f"of {a.episodes} episodes (seeds {lo}…{hi})", file=sys.stderr)  # fmt: skip
+            name += " (partial)"
+        table = markdown_table({name: summary})
+        print(table, end="")
+        if a.json:
+            atomic_write_json(a.json, summary)
+        if a.csv:
+            write_csv(a.csv, res)
+        if a.md:
+            atomic_write_text(a.md, table)
+        if a.figures:
+            figure_min_distance(
+                a.figures / "min_distance.png",
+                {name: res.min_distance},
+                r=summary["r"],
+                r_star=summary["r_star"],
+            )
+            figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name)
+    return stop.exit_code() if summary["partial"] else 0
 
 
 if __name__ == "__main__":

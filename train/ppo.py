@@ -4,20 +4,40 @@ Read top to bottom: the arguments, the env, the model, the callbacks, the run.
 
     python -m train.ppo --shield --timesteps 300000 --out runs/shielded
     python -m train.ppo --no-shield --out runs/unshielded
-    python -m train.ppo --resume runs/shielded/checkpoints/latest.zip --timesteps 400000
+    python -m train.ppo --resume runs/shielded --timesteps 400000
 
-``DIR/`` receives ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics the
-policy needs), ``config.json`` (env, shield design, PPO, these arguments), ``progress.csv``
-and ``learning_curves.png``, TensorBoard logs in ``tb/``, and periodic checkpoints in
-``checkpoints/`` (written atomically; ``latest.zip`` is the newest).
+``DIR/`` receives the policy as ``policy.safetensors`` and its observation statistics as
+``vecnormalize.json`` (pickle-free: :mod:`train.artefacts`; what :mod:`train.evaluate`
+loads), ``config.json`` (env, shield design, PPO, these arguments), ``progress.csv`` and
+``learning_curves.png`` (one row per update), TensorBoard logs in ``tb/``, checkpoints
+``checkpoints/step_N/`` (policy, optimizer, statistics and counters, each checkpoint its own;
+``checkpoints/latest.json`` names the newest; one is always written at the end), and, for
+stable-baselines3 users, ``model.zip`` with ``vecnormalize.pkl`` (pickles: they run code when
+loaded, so load only your own).
+
+A fresh run refuses a non-empty ``--out`` unless ``--overwrite`` (which first deletes what an
+earlier run wrote there). ``--resume DIR`` continues the run in ``DIR`` from its newest
+checkpoint (or ``--resume DIR/checkpoints/step_N`` from that one) with the settings of
+``DIR/config.json``; only ``--timesteps`` (the new total), ``--checkpoint-every``,
+``--threads`` and ``--progress-bar`` may change, any other flag that differs is refused.
+Progress rows up to the checkpoint are kept and ``wall_s`` counts on from it. The resumed
+segment's scenes and sampling are seeded ``seed + N`` (N = the checkpoint's agent-steps).
+
+Each update prints one line: agent-steps, success and collision rates, Ω cost per episode,
+shield activity and fps (episode statistics over the last 100 finished episodes).
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import json
+import math
 import pickle
+import shutil
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,9 +46,10 @@ import numpy as np
 
 from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json
 from colav_env.config import make_config
-from train.cli import dataclass_parser
+from train import artefacts as art
+from train.cli import dataclass_parser, given_fields
 
-__all__ = ["Args", "train", "main", "atomic_write_json"]
+__all__ = ["Args", "train", "main", "parse_args", "atomic_write_json"]
 
 
 @dataclass
@@ -36,11 +57,12 @@ class Args:
     """Command-line arguments of ``python -m train.ppo`` (each field is a ``--flag``)."""
 
     out: str = "runs/ppo"
-    """output directory"""
+    """output directory (must be empty or absent for a fresh run, see --overwrite)"""
     shield: bool = True
     """train behind the avoidance shield (``--no-shield`` for the plain env)"""
     timesteps: int = 1_000_000
-    """total agent-steps of experience (slots × policy steps)"""
+    """total agent-steps of experience (slots × policy steps), rounded up to whole rollouts of
+    n_steps × 2·n_scenes agent-steps; the progress bar counts the rounded total"""
     seed: int = 0
     """seed of the env scenes, the policy initialisation and PPO's sampling"""
     n_scenes: int = 16
@@ -66,20 +88,96 @@ class Args:
     net_arch: list[int] = field(default_factory=lambda: [128, 128])
     """hidden layer sizes of the policy and value networks"""
     checkpoint_every: int = 100_000
-    """agent-steps between checkpoints"""
+    """agent-steps between checkpoints (taken after the update that crosses the mark; one more
+    at the end)"""
     resume: str | None = None
-    """checkpoint ``.zip`` to continue from (its ``vecnormalize.pkl`` must lie beside it)"""
+    """continue a run: its directory (newest checkpoint) or DIR/checkpoints/step_N; the run's
+    config.json supplies the other settings"""
+    overwrite: bool = False
+    """let a fresh run delete an earlier run's files in --out"""
+    sb3_zip: bool = True
+    """also write model.zip + vecnormalize.pkl for stable-baselines3 users (pickles)"""
     progress_bar: bool = True
     """show a progress bar"""
     threads: int = 2
     """torch threads"""
 
 
+#: what may differ from the run's config.json on --resume
+RESUME_MAY_CHANGE = ("timesteps", "checkpoint_every", "threads", "progress_bar", "resume")
+#: what train.ppo writes into --out (deleted by --overwrite)
+OUTPUTS = (
+    art.POLICY_FILE, art.NORMALIZER_FILE, "model.zip", "vecnormalize.pkl", "config.json",
+    "progress.csv", "learning_curves.png", "tb", "checkpoints",
+)  # fmt: skip
+
+
 def parse_args(argv: list[str] | None = None) -> Args:
     p = dataclass_parser(Args, prog="python -m train.ppo", description=__doc__.split("\n")[0])
     args = Args(**vars(p.parse_args(argv)))
+    if args.resume is not None:
+        args = resume_args(args, given_fields(p, argv))
     validate(args)
     return args
+
+
+def resolve_resume(spec: str) -> tuple[Path, Path]:
+    """``(run directory, checkpoint directory)`` for a ``--resume`` value."""
+    path = Path(spec)
+    if path.suffix in (".zip", ".pkl"):
+        raise ValueError(
+            f"--resume {spec}: a stable-baselines3 pickle; --resume takes the run directory "
+            "or DIR/checkpoints/step_N written by train.ppo"
+        )
+    if not path.exists():
+        raise ValueError(f"--resume {spec}: no such run directory or checkpoint")
+    if (path / "config.json").is_file():
+        return path, art.latest_checkpoint(path / "checkpoints")
+    if path.is_dir() and path.parent.name == "checkpoints":
+        return path.parent.parent, path
+    raise ValueError(
+        f"--resume {spec}: neither a run directory (with config.json) nor DIR/checkpoints/step_N"
+    )
+
+
+def resume_args(given: Args, flags: set[str]) -> Args:
+    """The run's own arguments from its ``config.json``, with the few that may change taken
+    from the command line; a flag that contradicts the run is refused."""
+    run_dir, ckpt = resolve_resume(str(given.resume))
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.is_file():
+        raise ValueError(f"--resume {given.resume}: the run has no {cfg_path}")
+    try:
+        saved = json.loads(cfg_path.read_text())["args"]
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise art.ArtefactError(cfg_path, f"unreadable ({type(exc).__name__}: {exc})") from None
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        mine = getattr(given, f.name)
+        if f.name in RESUME_MAY_CHANGE:
+            values[f.name] = mine if f.name in flags or f.name not in saved else saved[f.name]
+            continue
+        if f.name not in saved:
+            raise art.ArtefactError(cfg_path, f"args lack {f.name!r}: written by another version")
+        theirs = saved[f.name]
+        if f.name == "out":
+            if "out" in flags and Path(mine).resolve() != run_dir.resolve():
+                raise ValueError(f"--out {mine} conflicts with --resume: the run is in {run_dir}")
+            values["out"] = str(run_dir)
+            continue
+        if f.name in flags and mine != theirs:
+            if isinstance(mine, bool):
+                shown = flag if mine else "--no-" + flag[2:]
+            else:
+                shown = f"{flag} {' '.join(map(str, mine)) if isinstance(mine, list) else mine}"
+            raise ValueError(
+                f"{shown} conflicts with the resumed run ({cfg_path}: {f.name} = {theirs!r}); "
+                "--resume continues a run as configured: drop the flag or start a new run"
+            )
+        values[f.name] = theirs
+    values["resume"] = str(ckpt)
+    return Args(**values)
 
 
 def validate(args: Args) -> None:
@@ -99,8 +197,20 @@ def validate(args: Args) -> None:
         v = getattr(args, name)
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {v}")
-    if args.resume is not None and not Path(args.resume).is_file():
-        raise ValueError(f"--resume {args.resume}: no such checkpoint file")
+    out = Path(args.out)
+    if args.resume is not None:
+        if args.overwrite:
+            raise ValueError("--resume and --overwrite exclude each other")
+        return
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
+    held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    if held and not args.overwrite:
+        shown = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
+        raise ValueError(
+            f"--out {out} is not empty ({shown}): pass --resume {out} to continue that run, "
+            "--overwrite to replace it, or another --out"
+        )
 
 
 def _json_default(o: Any) -> Any:
@@ -114,51 +224,116 @@ def _json_default(o: Any) -> Any:
 
 
 def make_env(args: Args, seed: int):
-    """The training VecEnv: the batched core, optionally shielded, with obs normalisation."""
+    """The training VecEnv: the batched core, optionally shielded (no normalisation yet)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     from colav_env.vec_env import make_vec_env
 
     venv = make_vec_env(args.n_scenes, shield=args.shield, seed=seed, max_cycles=args.max_cycles)
-    return VecMonitor(venv, info_keywords=("success", "collision", "cost"))
+    return VecMonitor(venv, info_keywords=("success", "collision"))
+
+
+#: per-episode statistics gathered from the step infos: name -> how a step contributes
+EPISODE_STATS = ("return", "length", "success", "collision", "violation", "cost",
+                 "shield_active", "avoidance")  # fmt: skip
+#: progress.csv columns, in order
+COLUMNS = ("timesteps", "wall_s", "updates", "episodes", "ep_return", "ep_length",
+           "success_rate", "collision_rate", "violation_rate", "cost", "shield_active",
+           "avoidance", "fps")  # fmt: skip
+WINDOW = 100
+
+
+class EpisodeStats:
+    """Per-slot running sums over the step infos; the finished episodes' statistics.
+
+    Per episode: ``return`` (the slot's), ``length`` (policy steps), ``success`` and
+    ``collision`` (the final info), ``violation`` (1 if Ω was entered: any step with cost),
+    ``cost`` (steps inside Ω), ``shield_active`` and ``avoidance`` (means over the steps).
+    """
+
+    def __init__(self, n_slots: int, window: int = WINDOW) -> None:
+        self.sums = {k: np.zeros(n_slots) for k in ("return", "cost", "shield_active",
+                                                    "avoidance", "length")}  # fmt: skip
+        self.recent: deque[dict[str, float]] = deque(maxlen=window)
+        self.finished = 0
+
+    def step(self, rewards: np.ndarray, dones: np.ndarray, infos: list) -> None:
+        s = self.sums
+        s["return"] += rewards
+        s["length"] += 1
+        for k in ("cost", "shield_active", "avoidance"):
+            s[k] += np.fromiter((i.get(k, 0.0) for i in infos), float, len(infos))
+        for slot in np.flatnonzero(dones):
+            info, n = infos[slot], s["length"][slot]
+            self.recent.append({
+                "return": s["return"][slot], "length": n,
+                "success": float(info.get("success", 0.0)),
+                "collision": float(info.get("collision", 0.0)),
+                "violation": float(s["cost"][slot] > 0), "cost": s["cost"][slot],
+                "shield_active": s["shield_active"][slot] / n,
+                "avoidance": s["avoidance"][slot] / n,
+            })  # fmt: skip
+            for v in s.values():
+                v[slot] = 0.0
+            self.finished += 1
+
+    def means(self) -> dict[str, float]:
+        """Means over the last ``window`` finished episodes (NaN before the first)."""
+        if not self.recent:
+            return {k: math.nan for k in EPISODE_STATS}
+        return {k: float(np.mean([e[k] for e in self.recent])) for k in EPISODE_STATS}
+
+
+def _rollout_plan(args: Args, n_slots: int, done: int) -> tuple[int, int]:
+    """(agent-steps per rollout, agent-steps this run will reach in total)."""
+    per = args.n_steps * n_slots
+    todo = max(0, args.timesteps - done)
+    return per, done + math.ceil(todo / per) * per
 
 
 def train(args: Args) -> Path:
-    """Train, checkpoint and save into ``args.out``; returns the model path."""
+    """Train, checkpoint and save into ``args.out``; returns the policy path."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)
+    ckpt = art.read_checkpoint(args.resume) if args.resume else None
+    if ckpt is None and args.overwrite:
+        for name in OUTPUTS:  # only what an earlier train.ppo wrote
+            p = out / name
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    venv = make_env(args, args.seed)
-    if not args.resume:  # a fresh run's curves must not be merged with an older run's
-        (out / "progress.csv").unlink(missing_ok=True)
-    if args.resume:
-        venv = VecNormalize.load(str(Path(args.resume).with_name("vecnormalize.pkl")), venv)
-        model = PPO.load(args.resume, env=venv, device="cpu")
-        model.tensorboard_log = str(out / "tb")
-    else:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=args.gamma)
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            n_steps=args.n_steps,
-            batch_size=args.batch_size,
-            n_epochs=args.n_epochs,
-            learning_rate=args.learning_rate,
-            gamma=args.gamma,
-            gae_lambda=args.gae_lambda,
-            clip_range=args.clip_range,
-            ent_coef=args.ent_coef,
-            policy_kwargs={"net_arch": list(args.net_arch)},
-            tensorboard_log=str(out / "tb"),
-            seed=args.seed,
-            device="cpu",
-            verbose=0,
-        )
+    start = 0 if ckpt is None else ckpt.state["num_timesteps"]
+    wall0 = 0.0 if ckpt is None else float(ckpt.state["wall_s"])
+    venv = VecNormalize(make_env(args, args.seed + start), norm_obs=True, norm_reward=True,
+                        gamma=args.gamma)  # fmt: skip
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        n_epochs=args.n_epochs,
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        clip_range=args.clip_range,
+        ent_coef=args.ent_coef,
+        policy_kwargs={"net_arch": list(args.net_arch)},
+        tensorboard_log=str(out / "tb"),
+        seed=args.seed + start,
+        device="cpu",
+        verbose=0,
+    )
+    rows: list[dict[str, float]] = []
+    if ckpt is not None:
+        _restore(model, venv, ckpt)
+        rows = _kept_rows(out / "progress.csv", start)
     design = venv.get_attr("design")[0]
     atomic_write_json(
         out / "config.json",
@@ -174,62 +349,150 @@ def train(args: Args) -> Path:
         },
         default=_json_default,
     )
+    per_rollout, total = _rollout_plan(args, venv.num_envs, start)
+    title = f"PPO {'shielded' if args.shield else 'unshielded'}"
+    print(
+        f"train.ppo: {total - start:,} agent-steps ({math.ceil((total - start) / per_rollout)} "
+        f"updates of {per_rollout:,}){f' from step {start:,}' if start else ''} to {total:,}; "
+        f"--timesteps {args.timesteps:,}",
+        flush=True,
+    )
 
-    class Curves(BaseCallback):
-        """Record episode return, success and collision rates against agent-steps."""
+    class Progress(BaseCallback):
+        """Episode statistics, one printed line and one progress.csv row per update,
+        TensorBoard scalars, the progress bar and the checkpoints."""
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.rows: list[dict[str, float]] = []
+        def _on_training_start(self) -> None:
+            self.stats = EpisodeStats(venv.num_envs)
+            self.ep0 = rows[-1]["episodes"] if rows else 0.0  # resumed: count on
             self.t0 = time.perf_counter()
+            self.t_rollout = self.t0
+            self.steps_rollout = self.num_timesteps
+            self.next_ckpt = (start // args.checkpoint_every + 1) * args.checkpoint_every
+            self.bar = None
+            if args.progress_bar:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, initial=start, unit="agent-step", file=sys.stderr,
+                                dynamic_ncols=True)  # fmt: skip
+
+        def wall(self) -> float:
+            return wall0 + time.perf_counter() - self.t0
+
+        def _on_step(self) -> bool:
+            self.stats.step(self.locals["rewards"], self.locals["dones"], self.locals["infos"])
+            if self.bar is not None:
+                self.bar.update(venv.num_envs)
+            return True
+
+        def _on_rollout_start(self) -> None:  # the previous update is done: checkpoint here
+            if self.num_timesteps >= self.next_ckpt:
+                self.checkpoint()
+                self.next_ckpt = (self.num_timesteps // args.checkpoint_every + 1) * (
+                    args.checkpoint_every
+                )
 
         def _on_rollout_end(self) -> None:
-            eps = list(self.model.ep_info_buffer)
-            if not eps:
-                return
+            now = time.perf_counter()
+            fps = (self.num_timesteps - self.steps_rollout) / max(now - self.t_rollout, 1e-9)
+            self.t_rollout, self.steps_rollout = now, self.num_timesteps
+            m = self.stats.means()
             row = {
                 "timesteps": float(self.num_timesteps),
-                "wall_s": time.perf_counter() - self.t0,
-                "ep_return": float(np.mean([e["r"] for e in eps])),
-                "ep_length": float(np.mean([e["l"] for e in eps])),
-                "success_rate": float(np.mean([e["success"] for e in eps])),
-                "collision_rate": float(np.mean([e["collision"] for e in eps])),
+                "wall_s": self.wall(),
+                "updates": float(self.model._n_updates // args.n_epochs + 1),
+                "episodes": self.ep0 + self.stats.finished,
+                "ep_return": m["return"],
+                "ep_length": m["length"],
+                "success_rate": m["success"],
+                "collision_rate": m["collision"],
+                "violation_rate": m["violation"],
+                "cost": m["cost"],
+                "shield_active": m["shield_active"],
+                "avoidance": m["avoidance"],
+                "fps": fps,
             }
-            self.rows.append(row)
-            for k in ("success_rate", "collision_rate"):
-                self.logger.record(f"colav/{k}", row[k])
+            rows.append(row)
+            for k in ("success_rate", "collision_rate", "violation_rate", "cost",
+                      "shield_active", "avoidance", "ep_length", "ep_return"):  # fmt: skip
+                if math.isfinite(row[k]):
+                    self.logger.record(f"colav/{k}", row[k])
+            self.logger.record("colav/fps", fps)
+            line = (
+                f"update {int(row['updates']):4d}  steps {self.num_timesteps:>10,}  "
+                f"success {_fmt(m['success'])}  collision {_fmt(m['collision'])}  "
+                f"cost {_fmt(m['cost'])}  shield_active {_fmt(m['shield_active'])}  "
+                f"fps {fps:8.0f}"
+            )
+            if self.bar is not None:
+                self.bar.write(line, file=sys.stderr)
+            else:
+                print(line, flush=True)
 
-        def _on_step(self) -> bool:
-            return True
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+            self.checkpoint()  # always one at the end, short runs included
 
-    class AtomicCheckpoint(CheckpointCallback):
-        """SB3's checkpointing, but each file lands atomically and ``latest.zip`` follows."""
+        def checkpoint(self) -> None:
+            art.save_checkpoint(out / "checkpoints", f"step_{self.num_timesteps}", self.model,
+                                net_arch=list(args.net_arch), wall_s=self.wall())  # fmt: skip
+            write_curves(out, rows, title=title)
 
-        def _on_step(self) -> bool:
-            if self.n_calls % self.save_freq == 0:
-                save_model(self.model, Path(self.save_path), f"step_{self.num_timesteps}")
-                save_model(self.model, Path(self.save_path), "latest")
-                write_curves(out, curves.rows, title=title)
-            return True
-
-    per_call = venv.num_envs
-    curves = Curves()
-    title = f"PPO {'shielded' if args.shield else 'unshielded'}"
-    callbacks = [
-        AtomicCheckpoint(max(1, args.checkpoint_every // per_call), str(out / "checkpoints")),
-        curves,
-    ]
-    already = model.num_timesteps
     model.learn(
-        total_timesteps=max(0, args.timesteps - already) if args.resume else args.timesteps,
-        callback=callbacks,
-        progress_bar=args.progress_bar,
-        reset_num_timesteps=not args.resume,
+        total_timesteps=total - start,
+        callback=[Progress()],
+        progress_bar=False,
+        reset_num_timesteps=ckpt is None,
         tb_log_name="ppo",
     )
-    path = save_model(model, out, "model")
-    write_curves(out, curves.rows, title=title)
+    path = art.save_policy(out / art.POLICY_FILE, model.policy, net_arch=list(args.net_arch))
+    art.save_normalizer(out / art.NORMALIZER_FILE, venv)
+    if args.sb3_zip:
+        save_sb3_zip(model, out)
+    write_curves(out, rows, title=title)
     return path
+
+
+def _fmt(v: float) -> str:
+    return "  -  " if not math.isfinite(v) else f"{v:5.3f}"
+
+
+def _restore(model, venv, ckpt: art.Checkpoint) -> None:
+    """Load a checkpoint's policy, optimizer, statistics and counters into a fresh model."""
+    try:
+        model.policy.load_state_dict(ckpt.policy, strict=True)
+    except RuntimeError as exc:
+        msg = " ".join(str(exc).split())[:300]
+        raise art.ArtefactError(
+            ckpt.path / art.POLICY_FILE, f"does not fit this run ({msg})"
+        ) from None
+    try:
+        model.policy.optimizer.load_state_dict(ckpt.optimizer)
+    except (ValueError, KeyError, RuntimeError) as exc:
+        raise art.ArtefactError(
+            ckpt.path / art.OPTIMIZER_FILE, f"does not fit this run's optimizer ({exc})"
+        ) from None
+    art.apply_normalizer(venv, ckpt.normalizer, path=ckpt.path / art.NORMALIZER_FILE)
+    model.num_timesteps = ckpt.state["num_timesteps"]
+    model._n_updates = ckpt.state["n_updates"]
+
+
+def _kept_rows(csv_path: Path, upto: int) -> list[dict[str, float]]:
+    """The run's progress rows up to agent-step ``upto`` (later rows belong to the branch
+    being abandoned when an older checkpoint is resumed; they are dropped, with a note)."""
+    if not csv_path.is_file():
+        return []
+    try:
+        with csv_path.open() as fh:
+            old = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    except (ValueError, TypeError) as exc:
+        raise art.ArtefactError(csv_path, f"unreadable ({exc})") from None
+    kept = [r for r in old if r.get("timesteps", math.inf) <= upto]
+    if len(kept) < len(old):
+        print(f"note: dropping {len(old) - len(kept)} progress rows after step {upto} "
+              f"from {csv_path} (resuming an older checkpoint)", file=sys.stderr)  # fmt: skip
+    return kept
 
 
 def _ppo_params(model) -> dict[str, Any]:
@@ -251,38 +514,28 @@ def _ppo_params(model) -> dict[str, Any]:
     return out
 
 
-def save_model(model, directory: Path, name: str) -> Path:
-    """Save ``name.zip`` and its ``vecnormalize.pkl`` atomically into ``directory``."""
+def save_sb3_zip(model, directory: Path) -> Path:
+    """``model.zip`` and ``vecnormalize.pkl`` for stable-baselines3 users, atomically. Both
+    are pickles; colav itself never loads them unless told to (``--trust-pickle``)."""
     directory.mkdir(parents=True, exist_ok=True)
-    path = atomic_write(directory / f"{name}.zip", model.save, mode="wb")
+    path = atomic_write(directory / "model.zip", model.save, mode="wb")
     vn = model.get_vec_normalize_env()
-    if vn is not None:
-        atomic_write(directory / "vecnormalize.pkl", lambda fh: pickle.dump(vn, fh), mode="wb")
+    atomic_write(directory / "vecnormalize.pkl", lambda fh: pickle.dump(vn, fh), mode="wb")
     return path
 
 
 def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None:
-    """``progress.csv`` and ``learning_curves.png`` from the recorded rows (appending to an
-    existing CSV when resuming)."""
-    import csv
-
-    csv_path = out / "progress.csv"
-    old: list[dict[str, float]] = []
-    if csv_path.exists():
-        with csv_path.open() as fh:
-            old = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
-        if rows:
-            old = [r for r in old if r["timesteps"] < rows[0]["timesteps"]]
-    rows = old + rows
+    """``progress.csv`` and ``learning_curves.png`` from the rows (all of the run's, resumed
+    segments included); NaN before the first episode ends."""
     if not rows:
         return
 
     def write(fh) -> None:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w = csv.DictWriter(fh, fieldnames=list(COLUMNS), restval="nan", extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
 
-    atomic_write(csv_path, write)
+    atomic_write(out / "progress.csv", write)
 
     import matplotlib
 
@@ -290,13 +543,18 @@ def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None
     import matplotlib.pyplot as plt
 
     t = np.array([r["timesteps"] for r in rows])
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    axes[0].plot(t, [r["ep_return"] for r in rows])
+    col = lambda k: np.array([r.get(k, math.nan) for r in rows])  # noqa: E731
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
+    axes[0].plot(t, col("ep_return"), marker="." if len(t) < 20 else None)
     axes[0].set(xlabel="agent-steps", ylabel="mean episode return", title=title)
-    axes[1].plot(t, [r["success_rate"] for r in rows], label="success")
-    axes[1].plot(t, [r["collision_rate"] for r in rows], label="collision")
-    axes[1].set(xlabel="agent-steps", ylabel="rate (last 100 episodes)", ylim=(-0.02, 1.02))
-    axes[1].legend()
+    rates = (("success_rate", "success"), ("collision_rate", "collision"),
+             ("violation_rate", "Ω violation"), ("shield_active", "shield active"))  # fmt: skip
+    for k, label in rates:
+        axes[1].plot(t, col(k), label=label, marker="." if len(t) < 20 else None)
+    axes[1].set(xlabel="agent-steps", ylabel=f"rate (last {WINDOW} episodes)", ylim=(-0.02, 1.02))
+    axes[1].legend(fontsize=8)
+    axes[2].plot(t, col("cost"), marker="." if len(t) < 20 else None)
+    axes[2].set(xlabel="agent-steps", ylabel="Ω cost per episode [steps]")
     fig.tight_layout()
     atomic_savefig(fig, out / "learning_curves.png")
 
@@ -304,12 +562,12 @@ def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(argv)
+        make_config(max_cycles=args.max_cycles)  # fail fast on a bad env option
+        t0 = time.perf_counter()
+        path = train(args)
     except ValueError as exc:
         print(f"train.ppo: {exc}", file=sys.stderr)
         return 2
-    make_config(max_cycles=args.max_cycles)  # fail fast on a bad env option
-    t0 = time.perf_counter()
-    path = train(args)
     print(f"saved {path} after {time.perf_counter() - t0:.0f} s")
     return 0
 
