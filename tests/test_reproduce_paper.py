@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from PIL import Image
@@ -129,3 +131,77 @@ def test_out_must_not_be_a_file(tmp_path, capsys):
     with pytest.raises(SystemExit):
         rp.parse_args(["--out", str(f)])
     assert "is not a directory" in capsys.readouterr().err
+
+
+# ---- figure legibility (synthetic episode: no simulation, no design solve) ---------------
+
+
+def synthetic_episode() -> rp.Episode:
+    """A swap along the diagonal that bows apart: closest (3 m) at t = 10 s, k = 200."""
+    t = np.round(np.arange(401) * 0.05, 9)
+    s = t / 20.0
+    bow = 1.5 * np.sin(np.pi * s)[:, None] * np.array([-1.0, 1.0]) / np.sqrt(2.0)
+    q0 = (-8 + 16 * s)[:, None] * np.ones(2) + bow  # off the diagonal, perpendicular to it
+    q = np.stack([q0, -q0], axis=1)
+    distance = np.linalg.norm(q[:, 0] - q[:, 1], axis=-1)
+    return rp.Episode(
+        seed=0,
+        substeps=10,
+        dt=0.05,
+        t=t,
+        q=q,
+        v=np.gradient(q, 0.05, axis=0),
+        goal=q[0, ::-1].copy(),
+        R=np.array([5.5, 5.5]),
+        distance=distance,
+        min_distance=np.minimum.accumulate(distance),
+        frames=[],
+    )
+
+
+FIG_DESIGN = SimpleNamespace(r=2.33, r_bar=(3.81, 3.88), r_star=1.0)
+
+
+def legend_texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_fig4_legend_names_every_mark_and_the_closest_approach():
+    ep = synthetic_episode()
+    fig = rp.fig4_figure(ep, FIG_DESIGN)
+    try:
+        left, right = fig.axes
+        texts = legend_texts(left)
+        for want in (
+            "start of interval",
+            "end of interval (regions drawn there)",
+            "goal",
+            "closest approach: 3.00 m at t ≈ 10.00 s",
+            "Ω (r = 2.33 m)",
+            "$W_i$ ($\\bar r_i$ = 3.81, 3.88 m)",
+            "$D_i$ ($R_i$ = 5.5 m)",
+        ):
+            assert want in texts, (want, texts)
+        for ax in (left, right):
+            assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [m]", "y [m]")
+        # the closest approach is marked in the panel whose interval holds t = 10 s
+        marks = [ln for ln in right.lines if ln.get_marker() == "D"]
+        assert len(marks) == 1 and not [ln for ln in left.lines if ln.get_marker() == "D"]
+        np.testing.assert_allclose(marks[0].get_xydata(), ep.q[200])
+    finally:
+        plt.close(fig)
+
+
+def test_fig5_marks_the_conflict_radii_and_is_in_metres():
+    fig = rp.fig5_figure(synthetic_episode(), FIG_DESIGN)
+    try:
+        (ax,) = fig.axes
+        texts = legend_texts(ax)
+        assert "Ω: ≤ r = 2.33 m" in texts and "r* = 1 m" in texts
+        assert "$W_1$: ≤ $\\bar r_1$ = 3.81 m" in texts
+        assert "$W_2$: ≤ $\\bar r_2$ = 3.88 m" in texts
+        levels = {round(float(ln.get_ydata()[0]), 6) for ln in ax.lines if len(ln.get_ydata()) == 2}
+        assert {1.0, 3.81, 3.88} <= levels  # r*, r̄_1, r̄_2 drawn as horizontal lines
+        assert ax.get_ylabel().endswith("[m]") and ax.get_xlabel() == "t [s]"
+    finally:
+        plt.close(fig)

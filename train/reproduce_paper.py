@@ -46,7 +46,16 @@ from colav_env.render import AGENT_COLORS, save_gif  # noqa: E402
 from train.cli import field_docs  # noqa: E402
 from train.policies import goal_policy  # noqa: E402
 
-__all__ = ["Args", "Episode", "make_design", "simulate", "summarise", "main"]
+__all__ = [
+    "Args",
+    "Episode",
+    "fig4_figure",
+    "fig5_figure",
+    "make_design",
+    "simulate",
+    "summarise",
+    "main",
+]
 
 # ---- Sec. V constants (the paper's numbers, not options) ----------------------------------
 MAX_CYCLES = 400  # policy steps of dt = 0.05 s: the paper's 20 s horizon
@@ -304,12 +313,16 @@ def _step(ep: Episode, t: float) -> int:
     return min(int(round(t / ep.dt)), len(ep.t) - 1)
 
 
-def fig4_trajectories(ep: Episode, design: shields.Design, path: Path) -> None:
-    """Fig. 4: both agents' motion in [0, 2.4] s and [2.4, 20] s, a mark every 0.15 s, the
-    start of each interval a dark dot, and Ω (bold), W_i (thin), D_i (dashed) around each
-    agent at the end of the interval."""
+def _closest(ep: Episode) -> int:
+    """Index k of the policy step in which the overall minimum distance occurred."""
+    return int(np.argmax(ep.min_distance <= ep.min_distance[-1]))
+
+
+def fig4_figure(ep: Episode, design: shields.Design):
+    """Fig. 4 as a matplotlib figure (see :func:`fig4_trajectories`)."""
     split, end, mark = _step(ep, FIG4_SPLIT), len(ep.t) - 1, _step(ep, FIG4_MARK)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 6.2), constrained_layout=True)
+    k_min = _closest(ep)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.6), constrained_layout=True)
     for ax, (k0, k1) in zip(axes, [(0, split), (split, end)], strict=True):
         for i in range(2):
             c = _color(i)
@@ -327,6 +340,10 @@ def fig4_trajectories(ep: Episode, design: shields.Design, path: Path) -> None:
                 ax.add_patch(
                     plt.Circle(centre, radius, fill=False, color=c, ls=style, lw=lw, alpha=0.9)
                 )
+        if k0 <= k_min <= k1:  # the closest approach, in the panel whose interval holds it
+            pair = ep.q[k_min]
+            ax.plot(pair[:, 0], pair[:, 1], ":", color="k", lw=1.4, zorder=5)
+            ax.plot(pair[:, 0], pair[:, 1], "D", color="k", ms=5, ls="none", zorder=5)
         ax.set_title(f"t ∈ [{ep.t[k0]:.1f} s, {ep.t[k1]:.1f} s]")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -334,71 +351,74 @@ def fig4_trajectories(ep: Episode, design: shields.Design, path: Path) -> None:
         ax.set_xlim(-13.5, 13.5)
         ax.set_ylim(-13.5, 13.5)
         ax.grid(alpha=0.3)
+    grey = "0.3"
     handles = [
-        Line2D(
-            [],
-            [],
-            color=_color(0),
-            marker="o",
-            mfc="none",
-            ls="-",
-            lw=0.8,
-            label="agent 1 (agent_0)",
-        ),
-        Line2D(
-            [],
-            [],
-            color=_color(1),
-            marker="o",
-            mfc="none",
-            ls="-",
-            lw=0.8,
-            label="agent 2 (agent_1)",
-        ),
-        Line2D([], [], color="0.3", marker="o", ls="none", ms=8, label="start of interval"),
-        Line2D([], [], color="0.3", marker="x", ls="none", mew=2, label="goal"),
-        Line2D([], [], color="0.3", lw=2.4, label=f"Ω (r = {design.r:.2f} m)"),
-        Line2D(
-            [],
-            [],
-            color="0.3",
-            lw=0.9,
-            label=f"$W_i$ ($\\bar r$ = {design.r_bar[0]:.2f}, {design.r_bar[1]:.2f} m)",
-        ),
-        Line2D([], [], color="0.3", lw=0.9, ls="--", label=f"$D_i$ (R = {ep.R[0]:g} m)"),
-    ]
-    axes[0].legend(handles=handles, loc="upper left", fontsize=8)
+        Line2D([], [], color=_color(i), marker="o", mfc="none", ls="-", lw=0.8,
+               label=f"agent {i + 1} (agent_{i}), a mark every {FIG4_MARK} s")
+        for i in range(2)
+    ] + [
+        Line2D([], [], color=grey, marker="o", ls="none", ms=8, label="start of interval"),
+        Line2D([], [], color=grey, marker="o", ls="none", ms=5,
+               label="end of interval (regions drawn there)"),
+        Line2D([], [], color=grey, marker="x", ls="none", mew=2, label="goal"),
+        Line2D([], [], color="k", marker="D", ms=5, ls=":", lw=1.4,
+               label=f"closest approach: {float(ep.min_distance[-1]):.2f} m at "
+               f"t ≈ {ep.min_time:.2f} s"),
+        Line2D([], [], color=grey, lw=2.4, label=f"Ω (r = {design.r:.2f} m)"),
+        Line2D([], [], color=grey, lw=0.9,
+               label=f"$W_i$ ($\\bar r_i$ = {design.r_bar[0]:.2f}, {design.r_bar[1]:.2f} m)"),
+        Line2D([], [], color=grey, lw=0.9, ls="--", label=f"$D_i$ ($R_i$ = {ep.R[0]:g} m)"),
+    ]  # fmt: skip
+    axes[0].legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.92)
     fig.suptitle(
-        f"Sec. V example (seed {ep.seed}, {ep.substeps} substeps): marks every "
-        f"{FIG4_MARK} s, regions at the end of each interval"
+        f"Sec. V example (seed {ep.seed}, {ep.substeps} substeps): Ω, $W_i$, $D_i$ around each "
+        "agent at the end of each interval"
     )
-    _save(fig, path)
+    return fig
 
 
-def fig5_distance(ep: Episode, design: shields.Design, path: Path) -> None:
-    """Fig. 5: the distance between the agents vs time, Ω = [0, r] shaded, r* marked and
-    the minimum (over substeps) annotated."""
-    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
-    ax.axhspan(0, design.r, color=OMEGA_COLOR, alpha=0.85, lw=0, label=f"Ω: ≤ r = {design.r} m")
+def fig4_trajectories(ep: Episode, design: shields.Design, path: Path) -> None:
+    """Fig. 4: both agents' motion in [0, 2.4] s and [2.4, 20] s, a mark every 0.15 s, the
+    start of each interval a dark dot, Ω (bold), W_i (thin), D_i (dashed) around each agent
+    at the end of the interval, and the closest approach (both agents' positions in the
+    policy step of the minimum distance, joined by a dotted line). Legend, axes in metres."""
+    _save(fig4_figure(ep, design), path)
+
+
+def fig5_figure(ep: Episode, design: shields.Design):
+    """Fig. 5 as a matplotlib figure (see :func:`fig5_distance`)."""
+    fig, ax = plt.subplots(figsize=(8, 4.6), constrained_layout=True)
+    ax.axhspan(0, design.r, color=OMEGA_COLOR, alpha=0.85, lw=0, label=f"Ω: ≤ r = {design.r:.2f} m")
     ax.axhline(design.r_star, color="k", ls="--", lw=1, label=f"r* = {design.r_star:g} m")
+    for i in range(2):
+        ax.axhline(
+            design.r_bar[i], color=_color(i), ls="-.", lw=1.1,
+            label=f"$W_{i + 1}$: ≤ $\\bar r_{i + 1}$ = {design.r_bar[i]:.2f} m",
+        )  # fmt: skip
     ax.plot(ep.t, ep.distance, color="k", lw=1.4, label="‖q₁ − q₂‖")
     d_min, t_min = float(ep.min_distance[-1]), ep.min_time
     ax.plot([t_min], [d_min], "o", color="tab:red", ms=6)
     ax.annotate(
-        f"min {d_min:.2f} m at t ≈ {t_min:.2f} s",
+        f"closest approach: {d_min:.2f} m at t ≈ {t_min:.2f} s",
         (t_min, d_min),
-        xytext=(t_min + 2.0, d_min + 3.0),
+        xytext=(t_min + 2.0, d_min + 5.0),
         arrowprops={"arrowstyle": "->", "color": "tab:red"},
         color="tab:red",
     )
     ax.set_xlim(0, ep.t[-1])
-    ax.set_ylim(0, 1.25 * float(ep.distance.max()))
+    ax.set_ylim(0, 1.45 * float(ep.distance.max()))
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("distance [m]")
+    ax.set_ylabel("distance between the agents [m]")
     ax.set_title(f"Distance between the agents (seed {ep.seed}, {ep.substeps} substeps)")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper center", ncol=3)
-    _save(fig, path)
+    ax.legend(loc="upper center", ncol=3, fontsize=9, framealpha=0.92)
+    return fig
+
+
+def fig5_distance(ep: Episode, design: shields.Design, path: Path) -> None:
+    """Fig. 5: the distance between the agents vs time, Ω = [0, r] shaded, r* and the
+    conflict radii r̄_i (W_i) marked, the minimum (over substeps) annotated."""
+    _save(fig5_figure(ep, design), path)
 
 
 # ---- output ----------------------------------------------------------------------------------
