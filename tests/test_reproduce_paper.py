@@ -31,11 +31,15 @@ def test_paper_design_is_the_papers(paper_design):
 
 def test_optimal_design_is_the_solvers_default(paper_design):
     d = rp.make_design("optimal")
-    assert d.objective == OBJECTIVE_MINIMAX
+    assert d.objective.startswith(OBJECTIVE_MINIMAX.split(" satisfying")[0])
+    assert d.hold == 0.005  # solved for the env's own hold (docs/sampled_data.md)
     # what AvoidanceShield solves with design=None on the Sec. V env
     ref = shields.AvoidanceShield(colav_v0.parallel_env(scenario="paper")).design
     assert d.to_dict() == ref.to_dict()
-    assert max(d.r_bar) <= max(paper_design.r_bar)
+    # in continuous time the solver's optimum is no worse than the paper's design
+    cont = shields.design_for(colav_v0.parallel_env(scenario="paper"), hold=0.0, speed_margin=0)
+    assert max(cont.r_bar) <= max(paper_design.r_bar)
+    assert not paper_design.covers_hold(0.0) and paper_design.covers_hold(0.005)
 
 
 @pytest.mark.parametrize("seed", [0, 3])
