@@ -12,11 +12,18 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from colav_env.sensing import check_model, paper_sensing
 
 __all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "make_config"]
 
 SCENARIOS = ("random", "paper")
+
+
+#: the longest delay history (substeps) a sensing model may need; beyond it the substep is
+#: absurdly short for the delay and the history would take gigabytes
+MAX_HISTORY = 100_000
 
 
 def _positive(name: str, value: float) -> None:
@@ -81,7 +88,7 @@ class RewardConfig:
     :param progress: per metre of progress toward the own goal
     :param success: bonus to both agents when both are at their goals (episode ends)
     :param collision: penalty to both agents on a collision (episode ends)
-    :param effort: penalty per unit of squared action norm
+    :param effort: penalty per unit of squared norm of the saturated action a/max(1, ‖a‖)
     :param time: penalty per policy step
     """
 
@@ -142,12 +149,11 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if len(self.agents) != 2 or not all(isinstance(a, AgentConfig) for a in self.agents):
             raise ValueError(f"agents must be two AgentConfig, got {self.agents!r}")
-        if not (isinstance(self.n_dof, int) and self.n_dof >= 1):
-            raise ValueError(f"n_dof must be an int >= 1, got {self.n_dof!r}")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
-        if not (isinstance(self.max_cycles, int) and self.max_cycles >= 1):
-            raise ValueError(f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+        for name in ("n_dof", "substeps", "max_cycles"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+            object.__setattr__(self, name, int(value))  # numpy integers welcome, stored as int
         for name in (
             "r_star",
             "r",
@@ -175,7 +181,13 @@ class EnvConfig:
                     f"agent {i}: k*h = {a.k} * {h} = {a.k * h} > 1; the discrete velocity "
                     "bound of Lemma 3.1 needs k_i * (dt/substeps) <= 1: use more substeps"
                 )
-            a.sensing.history_substeps(h)  # raises if a delay is not a whole substep count
+            hist = a.sensing.history_substeps(h)  # raises unless a delay is whole substeps
+            if hist > MAX_HISTORY:
+                raise ValueError(
+                    f"agent {i}'s sensing model needs a position history of {hist} substeps "
+                    f"at h = dt/substeps = {h:.3g} s (more than {MAX_HISTORY}): the substep is "
+                    "far too short for its delay; use a larger dt or fewer substeps"
+                )
             a.sensing.n_uniform(self.n_dof)  # raises if a bias has the wrong dimension
         if self.start_min_distance <= self.r_star:
             raise ValueError(

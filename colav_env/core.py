@@ -40,6 +40,8 @@ from colav_env.sensing import SensingContext
 __all__ = ["Controller", "DampedController", "BatchedCore", "StepOutput", "obs_dim"]
 
 N_AGENTS = 2
+#: largest |coordinate| a fixed start may have [m, m/s]: squares of distances stay finite
+MAX_COORDINATE = 1e9
 
 
 class Controller(Protocol):
@@ -306,11 +308,19 @@ class BatchedCore:
     def _option(self, options: dict, key: str, default: np.ndarray) -> np.ndarray:
         if key not in options:
             return default
-        val = np.asarray(options[key], dtype=float)
+        raw = np.asarray(options[key])
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(f"reset option {key!r} must be real numbers, got {options[key]!r}")
+        val = raw.astype(float)
         if val.shape != default.shape or not np.isfinite(val).all():
             raise ValueError(
                 f"reset option {key!r} must be finite with shape {default.shape}, got "
                 f"{val.tolist()!r}"
+            )
+        if np.abs(val).max(initial=0.0) > MAX_COORDINATE:
+            raise ValueError(
+                f"reset option {key!r} has a coordinate beyond +-{MAX_COORDINATE:g} "
+                f"(m or m/s): {val.tolist()!r}; distances would overflow"
             )
         return val.copy()
 
@@ -447,7 +457,7 @@ class BatchedCore:
             "detected": self.detected().astype(float),
             "at_goal": at_goal.astype(float),
             "success": zeros.copy(),
-            "sensing_bound_exceeded": (self.err_norm > self._bound[None, :]).astype(float),
+            "sensing_bound_exceeded": (~(self.err_norm <= self._bound[None, :])).astype(float),
             "shield_active": zeros.copy(),
             "avoidance": zeros.copy(),
             "in_conflict": zeros.copy(),

@@ -37,10 +37,17 @@ def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:
         )
     out = np.empty((len(agents), n))
     for i, agent in enumerate(agents):
+        raw = actions[agent]
+        kind = np.asarray(raw).dtype.kind if raw is not None else "O"
+        if kind not in "iuf":  # not bool, complex, str or object: no silent conversion
+            raise ValueError(
+                f"action of {agent} must be real numbers (int or float), got {raw!r} "
+                f"(dtype kind {kind!r})"
+            )
         try:
-            a = np.asarray(actions[agent], dtype=float)
+            a = np.asarray(raw, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"action of {agent} is not numeric: {actions[agent]!r}") from exc
+            raise ValueError(f"action of {agent} is not numeric: {raw!r}") from exc
         if a.shape != (n,):
             raise ValueError(f"action of {agent} must have shape ({n},), got {a.shape}: {a!r}")
         if not np.isfinite(a).all():
@@ -194,9 +201,14 @@ class ColavParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.core.seed([seed])
-        self.core.reset_scenes([0], options)
+        saved = self.core.rng_state.copy()
+        try:
+            if seed is not None:
+                self.core.seed([seed])
+            self.core.reset_scenes([0], options)
+        except Exception:  # a rejected reset leaves the stream as it was, unseeded too
+            self.core.rng_state = saved
+            raise
         self.agents = list(self.possible_agents)
         self._trail = [self.core.q[0].copy()]
         self._collided = False

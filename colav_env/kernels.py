@@ -639,9 +639,10 @@ def _finish_scene(
         rel[k] = q[b, 0, k] - q[b, 1, k]
     dist_end = _pnorm(rel, n)
     for i in range(2):
-        asq = 0.0
+        asq = 0.0  # effort of the saturated action u^o/μ̄ = a / max(1, ‖a‖) (no overflow)
+        an = max(1.0, _norm(actions[b, i], n))
         for k in range(n):
-            asq += actions[b, i, k] * actions[b, i, k]
+            asq += (actions[b, i, k] / an) * (actions[b, i, k] / an)
         reward[b, i] = (
             w[0] * (g_before[i] - g_after[i])
             + w[1] * (1.0 if both else 0.0)
@@ -757,7 +758,7 @@ def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, tmp):
         for k in range(n):
             tmp[k] = q_meas[b, i, k] - q[b, 1 - i, k]
         e = _pnorm(tmp, n)
-        if e > bound[i]:
+        if not e <= bound[i]:  # NaN counts as exceeded
             exceeded[i] = 1.0
         diag[b, i, 0] = max(diag[b, i, 0], e)
         diag[b, i, 1] = max(diag[b, i, 1], _pnorm(v[b, i], n))
