@@ -112,37 +112,38 @@ TINY = ["--n-scenes", "2", "--n-steps", "64", "--batch-size", "64", "--n-epochs"
         "--max-cycles", "40", "--checkpoint-every", "512", "--no-progress-bar"]  # fmt: skip
 
 
-def _num_timesteps(model_zip: Path) -> int:
-    with zipfile.ZipFile(model_zip) as z:
-        return int(json.loads(z.read("data"))["num_timesteps"])
+def _num_timesteps(run: Path) -> int:
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())
+    return int(latest["num_timesteps"])
 
 
 def test_ppo_cli_writes_everything_and_resume_continues(tmp_path):
     out = tmp_path / "run"
     res = run("-m", "train.ppo", "--shield", "--timesteps", "1024", "--out", str(out), *TINY)
     assert res.returncode == 0, res.stderr
-    for name in ("model.zip", "vecnormalize.pkl", "config.json", "progress.csv",
-                 "learning_curves.png", "checkpoints/latest.zip"):  # fmt: skip
+    for name in ("policy.safetensors", "vecnormalize.json", "model.zip", "vecnormalize.pkl",
+                 "config.json", "progress.csv", "learning_curves.png", "checkpoints/latest.json",
+                 "checkpoints/step_1024/policy.safetensors"):  # fmt: skip
         assert (out / name).is_file(), name
     assert any((out / "tb").iterdir())
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["design"]["r"] == pytest.approx(2.29, abs=0.01)
+    assert 2.2 < cfg["design"]["r"] < 2.6  # the shield's design (its solver is tested apart)
     assert cfg["ppo"]["n_steps"] == 64
     assert not list(out.rglob("*.tmp*"))
-    first = _num_timesteps(out / "checkpoints" / "latest.zip")
-    assert first >= 512
+    assert _num_timesteps(out) == 1024
+    with zipfile.ZipFile(out / "model.zip") as z:  # the SB3 zip, for SB3 users
+        assert int(json.loads(z.read("data"))["num_timesteps"]) == 1024
 
-    res = run("-m", "train.ppo", "--shield", "--timesteps", "2048", "--out", str(out),
-              "--resume", str(out / "checkpoints" / "latest.zip"), *TINY)  # fmt: skip
+    res = run("-m", "train.ppo", "--timesteps", "2048", "--resume", str(out),
+              "--no-progress-bar")  # fmt: skip
     assert res.returncode == 0, res.stderr
-    final = _num_timesteps(out / "model.zip")
-    assert 2048 <= final < 2048 + 512  # continued from `first`, not restarted at 0
+    assert _num_timesteps(out) == 2048  # continued from 1024, not restarted at 0
     rows = (out / "progress.csv").read_text().splitlines()[1:]
     steps = [float(r.split(",")[0]) for r in rows]
-    assert steps == sorted(steps) and steps[-1] >= 2048
+    assert steps == sorted(steps) and steps[-1] == 2048
 
-    # the trained model through the evaluation CLI
-    res = run("-m", "train.evaluate", "--policy", str(out / "model.zip"), "--episodes", "8",
+    # the trained policy through the evaluation CLI: the run directory, no pickle
+    res = run("-m", "train.evaluate", "--policy", str(out), "--episodes", "8",
               "--json", str(tmp_path / "e.json"), "--csv", str(tmp_path / "e.csv"),
               "--md", str(tmp_path / "e.md"), "--figures", str(tmp_path / "fig"),
               "--no-progress")  # fmt: skip
@@ -161,7 +162,7 @@ def test_ppo_cli_writes_everything_and_resume_continues(tmp_path):
 def test_ppo_cli_rejects_bad_arguments(tmp_path):
     res = run("-m", "train.ppo", "--timesteps", "0", "--out", str(tmp_path))
     assert res.returncode == 2 and "timesteps" in res.stderr and "Traceback" not in res.stderr
-    res = run("-m", "train.ppo", "--resume", str(tmp_path / "missing.zip"))
+    res = run("-m", "train.ppo", "--resume", str(tmp_path / "missing"))
     assert res.returncode == 2 and "resume" in res.stderr
 
 
