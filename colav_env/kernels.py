@@ -452,14 +452,14 @@ def _hold_min(p, w, al, hsub, n):
         wa += w[k] * al[k]
         aa += al[k] * al[k]
     c0, c1, c2, c3 = pw, pa + ww, 1.5 * wa, 0.5 * aa
-    # cheap exit: g >= 0 on [0, h] when every term is, and g <= 0 on it gives no interior min
-    if c0 >= 0.0 and c1 >= 0.0 and c2 >= 0.0:
+    # cheap exits (the common case): g keeps one sign on [0, h] — a lower bound >= 0 (the
+    # distance grows) or an upper bound < 0 (it shrinks): no interior minimum
+    hh = hsub * hsub
+    if c0 + min(c1, 0.0) * hsub + min(c2, 0.0) * hh >= 0.0:
         return 1e300
-    # roots of g'(τ) = c1 + 2 c2 τ + 3 c3 τ² inside (0, h): split points
-    cuts = np.empty(4)
-    ncut = 0
-    cuts[ncut] = 0.0
-    ncut += 1
+    if c0 + max(c1, 0.0) * hsub + max(c2, 0.0) * hh + c3 * hh * hsub < 0.0:
+        return 1e300
+    # roots of g'(τ) = c1 + 2 c2 τ + 3 c3 τ² inside (0, h) split [0, h] into monotone pieces
     qa, qb, qc = 3.0 * c3, 2.0 * c2, c1
     r1 = -1.0
     r2 = -1.0
@@ -474,34 +474,38 @@ def _hold_min(p, w, al, hsub, n):
         r1 = -qc / qb
     if r1 > r2:
         r1, r2 = r2, r1
-    if 0.0 < r1 < hsub:
-        cuts[ncut] = r1
-        ncut += 1
-    if 0.0 < r2 < hsub and r2 != r1:
-        cuts[ncut] = r2
-        ncut += 1
-    cuts[ncut] = hsub
-    ncut += 1
+    lo = 0.0
     best = 1e300
-    for piece in range(ncut - 1):
-        lo = cuts[piece]
-        hi = cuts[piece + 1]
-        if not (_cubic(c0, c1, c2, c3, lo) < 0.0 and _cubic(c0, c1, c2, c3, hi) > 0.0):
-            continue
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if mid <= lo or mid >= hi:
-                break
-            if _cubic(c0, c1, c2, c3, mid) < 0.0:
-                lo = mid
-            else:
-                hi = mid
-        for tau in (lo, hi):
-            acc = 0.0
-            for k in range(n):
-                x = p[k] + tau * (w[k] + (0.5 * tau) * al[k])
-                acc += x * x
-            best = min(best, math.sqrt(acc))
+    if 0.0 < r1 < hsub:
+        best = min(best, _piece_min(c0, c1, c2, c3, lo, r1, p, w, al, n))
+        lo = r1
+    if 0.0 < r2 < hsub and r2 > lo:
+        best = min(best, _piece_min(c0, c1, c2, c3, lo, r2, p, w, al, n))
+        lo = r2
+    return min(best, _piece_min(c0, c1, c2, c3, lo, hsub, p, w, al, n))
+
+
+@_inline
+def _piece_min(c0, c1, c2, c3, lo, hi, p, w, al, n):
+    """Distance at the −→+ sign change of the cubic g on [lo, hi] (g monotone there), by
+    bisection to the last bit; 1e300 if g does not change sign from − to +."""
+    if not (_cubic(c0, c1, c2, c3, lo) < 0.0 and _cubic(c0, c1, c2, c3, hi) > 0.0):
+        return 1e300
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if _cubic(c0, c1, c2, c3, mid) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    best = 1e300
+    for tau in (lo, hi):
+        acc = 0.0
+        for k in range(n):
+            x = p[k] + tau * (w[k] + (0.5 * tau) * al[k])
+            acc += x * x
+        best = min(best, math.sqrt(acc))
     return best
 
 
@@ -826,8 +830,25 @@ def observations_rows(q, v, goal, q_meas, Rdet, obs):
 # checks on divisions) that lets LLVM keep the substep loop branch-light: ~3x faster.
 # Neither flag reorders arithmetic, so results stay those of the NumPy path (tested).
 _KERNEL_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"nnan", "ninf"})
-step_kernel_serial = nb.njit(**_KERNEL_FLAGS)(_step_impl)
-step_kernel_parallel = nb.njit(parallel=True, **_KERNEL_FLAGS)(_step_impl)
+
+
+def _variant(func, name: str):
+    """A copy of ``func`` under its own name. numba keys its on-disk cache by the Python
+    function's qualified name: two dispatchers built from one function (serial and
+    ``parallel=True``) would share one cache entry, and whichever compiled first would be
+    served to both (measured: a 4096-scene step 7x slower after a small-batch run)."""
+    import types
+
+    copy = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__)
+    copy.__qualname__ = name
+    copy.__doc__ = func.__doc__
+    return copy
+
+
+step_kernel_serial = nb.njit(**_KERNEL_FLAGS)(_variant(_step_impl, "_step_impl_serial"))
+step_kernel_parallel = nb.njit(parallel=True, **_KERNEL_FLAGS)(
+    _variant(_step_impl, "_step_impl_parallel")
+)
 
 
 def step_kernel(*args, parallel: bool) -> None:
