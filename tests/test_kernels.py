@@ -113,3 +113,19 @@ def test_large_batches_run_parallel_and_equal_small_ones():
         ob, *_ = big.step(a)
         o1, *_ = one.step(a[140:142])
         assert ob[140:142].tobytes() == o1.tobytes()
+
+
+def test_every_cached_kernel_has_its_own_cache_entry():
+    """numba keys its on-disk cache by the Python function: two dispatchers of one function
+    (the serial and the parallel step) would share an entry and whichever compiled first
+    would serve both (a small-batch run then slowed every later 4096-scene step 7x)."""
+    from numba.core.registry import CPUDispatcher
+
+    from colav_env import kernels as K
+
+    dispatchers = [d for d in vars(K).values() if isinstance(d, CPUDispatcher) and d._cache]
+    paths = [d._cache._cache_file._index_path for d in dispatchers]
+    assert K.step_kernel_serial in dispatchers and K.step_kernel_parallel in dispatchers
+    assert len(set(paths)) == len(paths), sorted(paths)
+    assert K.step_kernel_parallel.targetoptions.get("parallel") is True
+    assert not K.step_kernel_serial.targetoptions.get("parallel")
