@@ -144,3 +144,45 @@ def test_train_on_a_running_cluster_by_address(tmp_path, monkeypatch):
     assert cfg["args"]["address"] == address
     assert cfg["cluster"].get(HEAD_RESOURCE) == 1  # trained on that cluster, not a local one
     assert os.path.isdir(out / "checkpoint" / "env_runner")
+
+
+def test_fixed_hash_seed_is_what_the_cli_runs_with(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "execve", lambda exe, argv, env: calls.append((argv, env)))
+    for value in ("random", "", None):
+        if value is None:
+            monkeypatch.delenv("PYTHONHASHSEED", raising=False)
+        else:
+            monkeypatch.setenv("PYTHONHASHSEED", value)
+        assert rllib_ppo.fixed_hash_seed() is None
+        rllib_ppo._reexec_with_fixed_hash_seed()
+        argv, env = calls.pop()
+        assert argv[1:3] == ["-m", "train.rllib_ppo"] and env["PYTHONHASHSEED"] == "0"
+    monkeypatch.setenv("PYTHONHASHSEED", "7")  # a fixed seed of the user's is kept
+    rllib_ppo._reexec_with_fixed_hash_seed()
+    assert not calls and rllib_ppo.fixed_hash_seed() == "7"
+
+
+@pytest.mark.slow
+def test_same_seed_same_run(tmp_path):
+    """Item 10: RLlib's results depend on the interpreter's hash seed; the CLI fixes it for
+    the driver and the workers, so the same --seed gives the same metrics."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    rows = []
+    for i, hash_env in enumerate(({"PYTHONHASHSEED": "random"}, {})):
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONHASHSEED"} | hash_env
+        out = tmp_path / f"run{i}"
+        res = subprocess.run(
+            [sys.executable, "-m", "train.rllib_ppo", *TINY, "--iterations", "3",
+             "--num-env-runners", "1", "--out", str(out)],
+            cwd=repo, env=env, capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr[-3000:]
+        assert json.loads((out / "config.json").read_text())["python_hash_seed"] == "0"
+        metrics = json.loads((out / "metrics.json").read_text())
+        rows.append([{k: v for k, v in r.items() if k != "time_s"} for r in metrics])
+    assert rows[0] == rows[1]

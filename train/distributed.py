@@ -174,6 +174,7 @@ def init_ray(
     num_cpus: int | None = None,
     object_store_memory: int = LOCAL_OBJECT_STORE,
     ship_code: bool = True,
+    env_vars: dict[str, str] | None = None,
 ) -> None:
     """Connect to a Ray cluster, or start a private one on 127.0.0.1.
 
@@ -187,6 +188,8 @@ def init_ray(
     :param object_store_memory: object store of a local cluster [bytes]
     :param ship_code: when joining a cluster, ship this checkout's ``colav_env``, ``shields``
         and ``train`` packages to its workers
+    :param env_vars: environment variables of every worker process (Ray's ``runtime_env``
+        ``env_vars``; set before the worker's interpreter starts, so ``PYTHONHASHSEED`` works)
     """
     import ray
 
@@ -200,6 +203,7 @@ def init_ray(
                 object_store_memory=object_store_memory,
                 include_dashboard=False,
                 _node_ip_address="127.0.0.1",
+                runtime_env={"env_vars": dict(env_vars)} if env_vars else None,
             )
         _check_loopback()
         return
@@ -212,6 +216,8 @@ def init_ray(
         import train
 
         runtime_env = {"py_modules": [colav_env, shields, train]}
+    if env_vars:
+        runtime_env = {**(runtime_env or {}), "env_vars": dict(env_vars)}
     _token_auth_for_address()
     if _is_loopback(address):
         with _loopback_only():

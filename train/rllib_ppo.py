@@ -24,12 +24,24 @@ minimum distance, shield activity, steps and time; episode metrics are RLlib's r
 means over the last ``metrics_window`` episodes, ``null`` before the first episode ends)
 and ``config.json`` (these arguments, the env and shield design, RLlib's full config).
 :class:`RLlibPolicy` turns the checkpoint into a batched policy for :mod:`train.evaluate`.
+
+Reproducibility: a fixed ``--seed`` gives the same metrics and weights run after run only
+if the driver and every Ray worker also hash strings alike — RLlib's results depend on the
+interpreter's hash seed (measured: ``PYTHONHASHSEED`` 1 and 2 gave different returns by the
+third iteration of the same seed). ``python -m train.rllib_ppo`` therefore re-executes itself
+with ``PYTHONHASHSEED=0`` when the variable is unset or ``random``, and :func:`train` passes
+the driver's value to every worker (``runtime_env`` ``env_vars``); it is recorded in
+``config.json`` (``python_hash_seed``). Calling :func:`train` from a process with a random
+hash seed works but prints that the run is not reproducible. Checked: identical
+``metrics.json`` for the same seed with 0 and 1 env runners on a local cluster; more env
+runners or learners, GPUs, or different torch thread counts are not covered by that check.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -318,10 +330,16 @@ class RLlibPolicy:
         normed = np.stack(
             [self.filters[f"agent_{i}"](obs[..., i, :], update=False) for i in agents], axis=-2
         )
-        flat = torch.as_tensor(normed.reshape(-1, obs.shape[-1]), dtype=torch.float32)
-        with torch.no_grad():
-            dist_inputs = self.module.forward_inference({"obs": flat})["action_dist_inputs"]
-        mean = dist_inputs[:, : dist_inputs.shape[-1] // 2].numpy()  # (mean, log std)
+        from train.evaluate import forward_in_blocks
+
+        def act(block: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                out = self.module.forward_inference({"obs": torch.as_tensor(block)})
+            dist_inputs = out["action_dist_inputs"]
+            return dist_inputs[:, : dist_inputs.shape[-1] // 2].numpy()  # (mean, log std)
+
+        # fixed-size forward passes: an action does not depend on the batch around it
+        mean = forward_in_blocks(act, normed.reshape(-1, obs.shape[-1]).astype(np.float32))
         return np.clip(mean, -1.0, 1.0).astype(np.float32).reshape(obs.shape[:-1] + (-1,))
 
 
@@ -335,7 +353,15 @@ def train(args: Args) -> Path:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoint"
-    with ray_session(args.address, num_cpus=args.num_cpus):
+    hash_seed = fixed_hash_seed()
+    if hash_seed is None:
+        print(
+            "train.rllib_ppo: this process's PYTHONHASHSEED is random, so the run is not "
+            "reproducible for a fixed --seed (python -m train.rllib_ppo sets it to 0)",
+            file=sys.stderr,
+        )
+    env_vars = None if hash_seed is None else {"PYTHONHASHSEED": hash_seed}
+    with ray_session(args.address, num_cpus=args.num_cpus, env_vars=env_vars):
         cpus = ray.cluster_resources().get("CPU", 0)
         if args.address is None and cpus < args.num_env_runners + 1:
             raise ValueError(
@@ -353,6 +379,7 @@ def train(args: Args) -> Path:
                 {
                     "args": dataclasses.asdict(args),
                     "ray": ray.__version__,
+                    "python_hash_seed": hash_seed,
                     "cluster": ray.cluster_resources(),
                     "env": probe.config,
                     "design": None if probe.shield is None else probe.shield.design.to_dict(),
@@ -394,6 +421,19 @@ def _fmt(v: float | None) -> str:
     return "   -   " if v is None else f"{v:7.3f}"
 
 
+def fixed_hash_seed() -> str | None:
+    """This interpreter's ``PYTHONHASHSEED`` if it fixes string hashing, else ``None``."""
+    value = os.environ.get("PYTHONHASHSEED", "random")
+    return None if value in ("", "random") else value
+
+
+def _reexec_with_fixed_hash_seed() -> None:
+    """Run this script again with ``PYTHONHASHSEED=0`` unless the hash seed is fixed."""
+    if fixed_hash_seed() is None:
+        env = {**os.environ, "PYTHONHASHSEED": "0"}
+        os.execve(sys.executable, [sys.executable, "-m", "train.rllib_ppo", *sys.argv[1:]], env)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(argv)
@@ -406,4 +446,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    _reexec_with_fixed_hash_seed()
     raise SystemExit(main())
