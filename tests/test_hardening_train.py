@@ -169,6 +169,8 @@ def test_resume_refuses_flags_that_contradict_the_run(run_copy):
         assert word in line and "conflicts" in line
     res = run("-m", "train.ppo", "--resume", str(run_copy / "model.zip"))
     assert res.returncode == 2 and "pickle" in one_line(res.stderr)
+    with pytest.raises(ValueError, match="exclude"):
+        ppo.parse_args(["--resume", str(run_copy), "--overwrite"])
     # the run's own settings are taken, flags that agree with them are accepted
     args = ppo.parse_args(["--resume", str(run_copy), "--shield", "--timesteps", "2048"])
     assert (args.n_scenes, args.max_cycles, args.n_steps, args.shield) == (2, 40, 64, True)

@@ -19,7 +19,8 @@ A fresh run refuses a non-empty ``--out`` unless ``--overwrite`` (which first de
 earlier run wrote there). ``--resume DIR`` continues the run in ``DIR`` from its newest
 checkpoint (or ``--resume DIR/checkpoints/step_N`` from that one) with the settings of
 ``DIR/config.json``; only ``--timesteps`` (the new total), ``--checkpoint-every``,
-``--threads`` and ``--progress-bar`` may change, any other flag that differs is refused.
+``--threads``, ``--progress-bar`` and ``--sb3-zip`` may change, any other flag that differs
+is refused.
 Progress rows up to the checkpoint are kept and ``wall_s`` counts on from it. The resumed
 segment's scenes and sampling are seeded ``seed + N`` (N = the checkpoint's agent-steps).
 
@@ -104,7 +105,8 @@ class Args:
 
 
 #: what may differ from the run's config.json on --resume
-RESUME_MAY_CHANGE = ("timesteps", "checkpoint_every", "threads", "progress_bar", "resume")
+RESUME_MAY_CHANGE = ("timesteps", "checkpoint_every", "threads", "progress_bar", "resume",
+                     "sb3_zip")  # fmt: skip
 #: what train.ppo writes into --out (deleted by --overwrite)
 OUTPUTS = (
     art.POLICY_FILE, art.NORMALIZER_FILE, "model.zip", "vecnormalize.pkl", "config.json",
@@ -155,6 +157,9 @@ def resume_args(given: Args, flags: set[str]) -> Args:
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
         mine = getattr(given, f.name)
+        if f.name == "overwrite":  # never inherited: validate() refuses it with --resume
+            values["overwrite"] = mine
+            continue
         if f.name in RESUME_MAY_CHANGE:
             values[f.name] = mine if f.name in flags or f.name not in saved else saved[f.name]
             continue
