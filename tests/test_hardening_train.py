@@ -133,12 +133,15 @@ def test_trained_actions_do_not_depend_on_the_batch(trained, monkeypatch):
 
 
 def test_mean_return_is_exactly_rounded():
-    s, res = ev.evaluate(policy="goal", episodes=24, seed=5, n_scenes=7)
-    assert s["mean_return"] == math.fsum(res.ep_return.tolist()) / 24
-    perm = np.random.default_rng(0).permutation(24)
-    shuffled = ev.EpisodeResults(**{k: (v[perm] if isinstance(v, np.ndarray) else v)
-                                    for k, v in vars(res).items()})  # fmt: skip
-    assert ev.summarize(shuffled, r=s["r"], r_star=s["r_star"])["mean_return"] == s["mean_return"]
+    """The mean must not depend on how (or in which order) the returns were summed."""
+    import dataclasses
+
+    s, res = ev.evaluate(policy="goal", episodes=4, seed=5, n_scenes=4)
+    assert s["mean_return"] == math.fsum(res.ep_return.tolist()) / 4
+    hard = dataclasses.replace(res, ep_return=np.array([1e16, 1.0, -1e16, 1.0]))
+    assert ev.summarize(hard, r=s["r"], r_star=s["r_star"])["mean_return"] == 0.5
+    flipped = dataclasses.replace(res, ep_return=np.array([1.0, -1e16, 1.0, 1e16]))
+    assert ev.summarize(flipped, r=s["r"], r_star=s["r_star"])["mean_return"] == 0.5
 
 
 # ------------------------------------------------------------------ 6. a non-empty --out
