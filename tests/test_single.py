@@ -230,7 +230,7 @@ def test_strict_still_raises_other_hypotheses_with_an_unshielded_learner():
         ([0.0, np.inf], "inf"),
         (np.zeros(3), "(3,)"),
         ("ab", "'ab'"),
-        (None, "shape (2,), got ()"),
+        (None, "must be real numbers (int or float), got None"),
     ],
 )
 def test_bad_action_raises_naming_the_value_and_leaves_the_state(action, shown):
