@@ -353,3 +353,27 @@ def test_unshielded_twin_enters_omega():
         out = core.step(aggressive_policy(core.observations()).astype(float))
         worst = min(worst, out.info["min_distance"].min())
     assert worst < r
+
+
+# ------------------------------------------------------------------------------ reporting
+def test_evaluate_and_certify_void_the_guarantee_where_a_bound_was_exceeded():
+    from train.certify import certify
+    from train.evaluate import evaluate
+
+    ok, _ = evaluate(policy="goal", episodes=8, n_scenes=8, max_cycles=40)
+    assert ok["guarantee"]["hypotheses_met"] and ok["sensing_bound_exceeded_episodes"] == 0
+    liar = (Liar(), UniformNoise(0.5))
+    with pytest.warns(RuntimeWarning, match="exceeded its declared bound"):
+        bad, res = evaluate(policy="goal", episodes=8, n_scenes=8, max_cycles=40,
+                            sensing=liar)  # fmt: skip
+    assert bad["sensing_bound_exceeded_episodes"] == 8 and res.bound_exceeded.all()
+    assert bad["violations_where_bounds_held"] == 0
+    with pytest.warns(RuntimeWarning):
+        cert = certify(policy="goal", episodes=8, n_scenes=8, max_cycles=40, progress=False,
+                       sensing=liar)  # fmt: skip
+    assert cert["sensing_bound_exceeded_episodes"] == 8 and cert["theorem_applies"] is False
+    cert_ok = certify(policy="goal", episodes=8, n_scenes=8, max_cycles=40, progress=False)
+    assert cert_ok["theorem_applies"] is True
+    stressed, _ = evaluate(policy="goal", episodes=4, n_scenes=4, max_cycles=20, error_scale=2.0)
+    assert not stressed["guarantee"]["hypotheses_met"]
+    assert "exceeds the design" in stressed["guarantee"]["problems"][0]

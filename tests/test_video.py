@@ -221,3 +221,16 @@ def test_gymnasium_record_video_plays_in_real_time_at_any_dt(tmp_path):
     meta, frames = read_video(path)
     assert meta["fps"] == 10.0  # 1 / dt, not the class default 20
     assert abs(len(frames) - 9) <= 1  # as above: moviepy may repeat or drop one frame
+
+
+def test_evaluate_records_its_first_episode_as_video(tmp_path):
+    """train.evaluate --video: the evaluation's episode 0, same seed, same length."""
+    from train.evaluate import evaluate, main, record_video
+
+    summary, res = evaluate(policy="goal", episodes=1, n_scenes=1, max_cycles=30, seed=7)
+    video = record_video(tmp_path / "ep.mp4", policy="goal", seed=7, max_cycles=30)
+    assert video.path.exists() and video.steps == int(res.length[0])
+    out = tmp_path / "cli.mp4"
+    assert main(["--policy", "goal", "--episodes", "2", "--max-cycles", "20", "--no-progress",
+                 "--video", str(out), "--figures", str(tmp_path / "fig")]) == 0  # fmt: skip
+    assert out.stat().st_size > 0 and (tmp_path / "fig" / "trajectories.png").exists()

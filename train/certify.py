@@ -81,6 +81,14 @@ def certify(
         "violations": summary["violations"],
         "violation_upper_bound": clopper_pearson_upper(summary["violations"], n, confidence),
         "min_distance": summary["min_distance"],
+        "sensing_bound_exceeded_episodes": summary["sensing_bound_exceeded_episodes"],
+        # the theorem covers the run only if its hypotheses hold and no measurement ever
+        # exceeded its declared bound; the empirical bounds above hold either way
+        "theorem_applies": bool(
+            summary["guarantee"]["hypotheses_met"]
+            and summary["sensing_bound_exceeded_episodes"] == 0
+        ),
+        "guarantee": summary["guarantee"],
         "r": summary["r"],
         "r_star": summary["r_star"],
         "seeds": [int(res.seed[0]), int(res.seed[-1])],  # the episodes actually counted
@@ -160,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
             f"P(violation) <= {cert['violation_upper_bound']:.3g}; "
             f"min distance {cert['min_distance']['min']:.3f} m"
         )
+        if not cert["theorem_applies"]:
+            why = cert["guarantee"]["problems"] or [
+                f"{cert['sensing_bound_exceeded_episodes']} episode(s) had a measurement "
+                "beyond its declared bound"
+            ]
+            print(f"Theorem 4.1 does not cover this run: {'; '.join(why)}")
     return stop.exit_code() if cert["partial"] else 0
 
 

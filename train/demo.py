@@ -29,9 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from colav_env import make_config
 from colav_env.atomic import atomic_savefig, atomic_write_json, atomic_write_text
 from train import evaluate as ev
 from train.cli import field_docs
+
+#: the env's policy step [s] (the trajectory figures' time axis)
+DT = make_config().dt
 
 __all__ = ["Args", "main"]
 
@@ -191,13 +195,14 @@ def main(argv: list[str] | None = None) -> int:
         },
         r=r, r_star=runs["goal, shield on"]["r_star"],
     )  # fmt: skip
+    r_bar = runs["PPO trained shielded, shield on"]["config"]["design"]["r_bar"]
     ev.figure_trajectories(
         out / "trajectories_shielded.png", per_episode["PPO trained shielded, shield on"],
-        r=r, title="PPO trained and run behind the shield",
+        r=r, title="PPO trained and run behind the shield", r_bar=r_bar, dt=DT,
     )  # fmt: skip
     ev.figure_trajectories(
         out / "trajectories_unshielded.png", per_episode["PPO trained unshielded, shield off"],
-        r=r, title="PPO trained and run without the shield",
+        r=r, title="PPO trained and run without the shield", dt=DT,
     )  # fmt: skip
 
     # 3. sensing-error sweep (the design stays the one for scale 1)

@@ -22,7 +22,7 @@ import dataclasses
 import math
 import pickle
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -280,6 +280,7 @@ PER_EPISODE = (
     "time_to_goal",
     "shield_intervention",
     "ep_return",
+    "bound_exceeded",
 )
 
 
@@ -297,7 +298,9 @@ class EpisodeResults:
     time_to_goal: np.ndarray
     shield_intervention: np.ndarray
     ep_return: np.ndarray
+    bound_exceeded: np.ndarray  # a measurement exceeded its declared Δ_i: guarantee void
     trajectories: list[np.ndarray]
+    goals: list[np.ndarray] = dataclasses.field(default_factory=list)  # of each trajectory
     partial: bool = False  # interrupted: only the finished episodes are here
 
 
@@ -352,9 +355,11 @@ def run_episodes(
     core.r = r_omega
     res = {k: np.zeros(episodes) for k in PER_EPISODE}
     trajectories: list[list[np.ndarray]] = [[] for _ in range(min(record, episodes))]
+    goals: list[np.ndarray] = [np.zeros(0)] * len(trajectories)
     scene_ep = np.full(B, -1, dtype=np.int64)
     ret = np.zeros((B, 2))
     active_sum = np.zeros(B)
+    exceeded = np.zeros(B, dtype=bool)
     nxt = 0
 
     def start(scenes: np.ndarray) -> None:
@@ -367,9 +372,11 @@ def run_episodes(
         scene_ep[scenes] = eps
         ret[scenes] = 0
         active_sum[scenes] = 0
+        exceeded[scenes] = core.reset_info()["sensing_bound_exceeded"][scenes].max(axis=1) > 0
         for b, e in zip(scenes, eps, strict=True):
             if e < len(trajectories):
                 trajectories[e].append(core.q[b].copy())
+                goals[e] = core.goal[b].copy()
         nxt += len(scenes)
 
     start(np.arange(B))
@@ -394,6 +401,7 @@ def run_episodes(
             out = core.step(acts)
             ret += out.reward
             active_sum += out.info["shield_active"].mean(axis=1)
+            exceeded |= out.info["sensing_bound_exceeded"].max(axis=1) > 0
             if trajectories:
                 for b in np.flatnonzero(live & (scene_ep < len(trajectories))):
                     trajectories[scene_ep[b]].append(core.q[b].copy())
@@ -412,6 +420,7 @@ def run_episodes(
             res["time_to_goal"][e] = np.where(res["success"][e] > 0, length * config.dt, np.nan)
             res["shield_intervention"][e] = active_sum[ended] / length
             res["ep_return"][e] = ret[ended].mean(axis=1)
+            res["bound_exceeded"][e] = exceeded[ended]
             finished[e] = True
             k = min(len(ended), episodes - nxt)
             scene_ep[ended[k:]] = -1
@@ -444,7 +453,9 @@ def run_episodes(
         time_to_goal=res["time_to_goal"][keep],
         shield_intervention=res["shield_intervention"][keep],
         ep_return=res["ep_return"][keep],
+        bound_exceeded=res["bound_exceeded"][keep].astype(bool),
         trajectories=[np.array(t) for t in trajectories],
+        goals=goals,
         partial=partial,
     )
     return results, used_design
@@ -491,6 +502,10 @@ def summarize(res: EpisodeResults, *, r: float, r_star: float) -> dict[str, Any]
         "shield_intervention_rate": float(res.shield_intervention.mean()),
         # exactly rounded (math.fsum): independent of how the episodes were split or summed
         "mean_return": math.fsum(res.ep_return.tolist()) / n,
+        # episodes in which a measurement exceeded its model's declared bound Δ_i: Theorem
+        # 4.1's guarantee is void there, whatever "guarantee" says of the hypotheses
+        "sensing_bound_exceeded_episodes": int(res.bound_exceeded.sum()),
+        "violations_where_bounds_held": int((res.violation & ~res.bound_exceeded).sum()),
         "r": r,
         "r_star": r_star,
     }
@@ -545,6 +560,7 @@ def evaluate(
         allow_partial=allow_partial,
     )
     summary = summarize(res, r=r, r_star=config.r_star)
+    summary["guarantee"] = guarantee_status(config, used, shielded)
     summary["partial"] = res.partial
     summary["seeds"] = [int(res.seed[0]), int(res.seed[-1])]
     summary["config"] = {
@@ -559,6 +575,26 @@ def evaluate(
         "design": None if used is None else used.to_dict(),
     }
     return summary, res
+
+
+def guarantee_status(config: EnvConfig, design, shielded) -> dict[str, Any]:
+    """Whether Theorem 4.1 (in its sampled-data form) covers the run: its hypotheses for this
+    env and design. The claim "distance > r + ε throughout" then holds for the episodes with
+    no measurement beyond its declared bound (``sensing_bound_exceeded_episodes``)."""
+    if design is None:
+        problems = ["no shield"]
+    else:
+        from shields.shield import hypothesis_problems
+
+        problems = hypothesis_problems(config, design, shielded)
+    return {
+        "hypotheses_met": not problems,
+        "problems": problems,
+        "claim": "true distance > r + eps at all times, in every episode with "
+        "sensing_bound_exceeded = 0"
+        if not problems
+        else "none (outside the theorem)",
+    }
 
 
 def _reference_r(config: EnvConfig) -> float:
@@ -635,35 +671,81 @@ def figure_min_distance(path: Path, runs: dict[str, np.ndarray], *, r: float, r_
     atomic_savefig(fig, path)
 
 
-def figure_trajectories(path: Path, res: EpisodeResults, *, r: float, title: str):
-    """A few recorded episodes' paths; Ω drawn at the closest approach."""
+def figure_trajectories(
+    path: Path,
+    res: EpisodeResults,
+    *,
+    r: float,
+    title: str,
+    r_bar: Sequence[float] | None = None,
+    dt: float | None = None,
+):
+    """A few recorded episodes' paths (:func:`train.figures.plot_trajectories`): starts,
+    goals, Ω and W_i at the closest approach, axes in metres, one shared legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from train.figures import closest_approach, plot_trajectories
 
     k = len(res.trajectories)
     if k == 0:
         raise ValueError("no trajectories recorded (record > 0)")
     cols = min(k, 3)
     rows = math.ceil(k / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows + 0.6), squeeze=False)
+    handles = []
     for e, traj in enumerate(res.trajectories):
         ax = axes[e // cols][e % cols]
-        d = np.linalg.norm(traj[:, 0] - traj[:, 1], axis=-1)
-        t_min = int(np.argmin(d))
-        for i, c in enumerate(("tab:blue", "tab:orange")):
-            ax.plot(traj[:, i, 0], traj[:, i, 1], color=c, lw=1.2, label=f"agent_{i}")
-            ax.plot(*traj[0, i, :2], "o", color=c)
-            ax.add_patch(plt.Circle(traj[t_min, i, :2], r, fill=False, color=c, lw=1.5))
-        ax.set_title(f"episode {e}: min {d.min():.2f} m", fontsize=9)
-        ax.set_aspect("equal")
+        goals = res.goals[e] if e < len(res.goals) and res.goals[e].size else None
+        handles = plot_trajectories(ax, traj, goals=goals, r=r, r_bar=r_bar, dt=dt, legend=False)
+        step, _, _, d = closest_approach(traj)
+        when = f" at t = {step * dt:.2f} s" if dt else ""
+        ax.set_title(f"episode {e}: min {d:.2f} m{when}", fontsize=9)
     for e in range(k, rows * cols):
         axes[e // cols][e % cols].axis("off")
-    axes[0][0].legend(fontsize=7)
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     atomic_savefig(fig, path)
+
+
+def record_video(
+    path: Path,
+    *,
+    policy: str = "goal",
+    shield: bool = True,
+    seed: int = 10_000,
+    error_scale: float = 1.0,
+    unshielded_agent: int | None = None,
+    trust_pickle: bool = False,
+    **env_kwargs: Any,
+):
+    """Record the evaluation's first episode (seed ``seed``) as an mp4, with the same env,
+    design, shielded agents and policy as :func:`evaluate` (bit-identical to its episode 0).
+    """
+    from colav_env import colav_v0
+    from colav_env.render import record_episode
+
+    base = make_config(**env_kwargs)
+    config = stress_config(base, error_scale)
+    pol = load_policy(policy, config, seed, trust_pickle=trust_pickle)
+    env = colav_v0.parallel_env(render_mode="rgb_array", config=config)
+    if shield:
+        import warnings
+
+        from shields import AvoidanceShield
+        from shields.shield import design_for
+
+        agents = [f"agent_{i}" for i in range(2) if i != unshielded_agent]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # outside the theorem is evaluate's note
+            env = AvoidanceShield(env, design_for(base), strict=False, agents=agents)
+    try:
+        return record_episode(env, pol, path, seed=seed)
+    finally:
+        env.close()
 
 
 def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]]):
@@ -761,6 +843,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--csv", type=Path, help="write per-episode results here")
     p.add_argument("--md", type=Path, help="write a markdown table here")
     p.add_argument("--figures", type=Path, help="directory for the figures")
+    p.add_argument("--video", type=Path, help="record the first episode as an mp4 here")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
     from train.cli import Interrupts
     from train.distributed import add_ray_argument, maybe_ray
@@ -821,7 +904,16 @@ def main(argv: list[str] | None = None) -> int:
                 r=summary["r"],
                 r_star=summary["r_star"],
             )
-            figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name)
+            design = summary["config"]["design"]
+            figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name,
+                                r_bar=None if design is None else design["r_bar"],
+                                dt=make_config(max_cycles=a.max_cycles).dt)  # fmt: skip
+        if a.video:
+            video = record_video(a.video, policy=a.policy, shield=a.shield, seed=a.seed,
+                                 error_scale=a.error_scale, unshielded_agent=a.unshielded_agent,
+                                 trust_pickle=a.trust_pickle, scenario=a.scenario,
+                                 max_cycles=a.max_cycles)  # fmt: skip
+            print(f"wrote {video.path} ({video.frames} frames, {video.steps} steps)")
     return stop.exit_code() if summary["partial"] else 0
 
 
