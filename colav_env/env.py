@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -257,9 +258,9 @@ class ColavParallelEnv(ParallelEnv):
                 f"got {mode!r}"
             )
         if self.render_mode is None:
-            import gymnasium
-
-            gymnasium.logger.warn("render() called without render_mode; returning None")
+            warnings.warn(  # not gymnasium.logger: no ANSI colour codes in logs
+                "render() called without render_mode; returning None", UserWarning, stacklevel=2
+            )
             return None
         from colav_env.render import HumanViewer, render_rgb, scene_of
 

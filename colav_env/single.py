@@ -9,6 +9,7 @@ shield and the info values are the core's, never a copy.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -285,7 +286,9 @@ class ColavSingleEnv(gymnasium.Env):
     def render(self) -> np.ndarray | None:
         """An RGB frame (H, W, 3) uint8 of the scene with Ω and W_i (``"rgb_array"``)."""
         if self.render_mode is None:
-            gymnasium.logger.warn("render() called without render_mode; returning None")
+            warnings.warn(  # not gymnasium.logger: no ANSI colour codes in logs
+                "render() called without render_mode; returning None", UserWarning, stacklevel=2
+            )
             return None
         from colav_env.render import render_rgb, scene_of
 

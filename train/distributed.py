@@ -53,6 +53,7 @@ import argparse
 import contextlib
 import dataclasses
 import inspect
+import logging
 import os
 import sys
 import tempfile
@@ -168,6 +169,56 @@ def _check_loopback() -> None:
         )
 
 
+#: Ray/RLlib log lines that are expected and harmless in colav's use, each with the reason it
+#: is dropped (``quiet_ray_logs``); README "RLlib on Ray" says the same.
+RAY_NOISE = {
+    "Token authentication is enabled": "colav's private cluster is on 127.0.0.1 and uses the "
+    "token Ray set up for it; nothing to do",
+    "Started a local Ray instance": "init_ray() started it on purpose",
+    "You are running PPO on the new API stack": "train.rllib_ppo uses the new API stack on purpose",
+    "RLModule(config=[RLModuleConfig object])` has been deprecated": "emitted inside RLlib's own "
+    "default module construction, not by colav's code",
+    "Install gputil for GPU system monitoring": "there is no GPU to monitor",
+    "Trainable.setup took": "RLlib timing its own actor set-up; not actionable here",
+}
+
+
+class _RayNoiseFilter(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.getMessage()
+        return not any(key in msg for key in RAY_NOISE)
+
+
+def quiet_ray_logs() -> None:
+    """Drop the log lines of :data:`RAY_NOISE` from Ray's and RLlib's loggers (idempotent).
+    Set ``COLAV_RAY_VERBOSE=1`` to keep everything."""
+    if os.environ.get("COLAV_RAY_VERBOSE") == "1":
+        return
+    for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):
+        logger = logging.getLogger(name)
+        for target in (logger, *logger.handlers):
+            if not any(isinstance(f, _RayNoiseFilter) for f in target.filters):
+                target.addFilter(_RayNoiseFilter())
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, _RayNoiseFilter) for f in handler.filters):
+            handler.addFilter(_RayNoiseFilter())
+
+
+def _runtime_env(*, env_vars: dict[str, str] | None, ship_code: bool = False) -> dict:
+    """Ray's runtime_env for colav's workers: the quiet-log hook in every worker process, the
+    environment variables, and (joining a cluster) this checkout's packages."""
+    env: dict[str, Any] = {"worker_process_setup_hook": "train.distributed.quiet_ray_logs"}
+    if ship_code:
+        import colav_env
+        import shields
+        import train
+
+        env["py_modules"] = [colav_env, shields, train]
+    if env_vars:
+        env["env_vars"] = dict(env_vars)
+    return env
+
+
 def init_ray(
     address: str | None = None,
     *,
@@ -193,7 +244,10 @@ def init_ray(
     """
     import ray
 
+    quiet_ray_logs()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if not sys.stderr.isatty():  # workers' log lines reach the driver without colour codes
+        os.environ.setdefault("RAY_COLOR_PREFIX", "0")
     if address is None:
         _undo_token_auth_for_address()
         with _loopback_only():
@@ -203,21 +257,13 @@ def init_ray(
                 object_store_memory=object_store_memory,
                 include_dashboard=False,
                 _node_ip_address="127.0.0.1",
-                runtime_env={"env_vars": dict(env_vars)} if env_vars else None,
+                runtime_env=_runtime_env(env_vars=env_vars),
             )
         _check_loopback()
         return
     if not address:
         raise ValueError("a Ray address must be HOST:PORT, auto or ray://HOST:PORT, got ''")
-    runtime_env = None
-    if ship_code:
-        import colav_env
-        import shields
-        import train
-
-        runtime_env = {"py_modules": [colav_env, shields, train]}
-    if env_vars:
-        runtime_env = {**(runtime_env or {}), "env_vars": dict(env_vars)}
+    runtime_env = _runtime_env(env_vars=env_vars, ship_code=ship_code)
     _token_auth_for_address()
     if _is_loopback(address):
         with _loopback_only():
@@ -412,7 +458,7 @@ def _wait(refs: list, sizes: list[int], progress: bool, allow_partial: bool) -> 
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=sum(sizes), desc="episodes", unit="ep", file=sys.stderr)
+        bar = tqdm(total=sum(sizes), desc="episodes", unit="ep", file=sys.stderr, disable=None)
     try:
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

@@ -346,9 +346,12 @@ class RLlibPolicy:
 def train(args: Args) -> Path:
     """Train into ``args.out``; returns the checkpoint directory."""
     import ray
+    from ray.rllib.algorithms.ppo import PPOConfig  # noqa: F401  (sets up RLlib's loggers)
     from ray.tune.registry import register_env
 
-    from train.distributed import ray_session
+    from train.distributed import quiet_ray_logs, ray_session
+
+    quiet_ray_logs()
 
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)

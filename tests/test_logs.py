@@ -1,0 +1,37 @@
+"""What a user sees in logs: no known-harmless Ray noise, no colour codes or progress-bar
+carriage returns when the output is not a terminal."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+
+from train.distributed import RAY_NOISE, quiet_ray_logs
+
+
+def test_quiet_ray_logs_drops_only_the_listed_noise(capsys):
+    logger = logging.getLogger("ray.rllib.some_module")
+    handler = logging.StreamHandler(sys.stderr)
+    logging.getLogger("ray").addHandler(handler)
+    try:
+        quiet_ray_logs()
+        quiet_ray_logs()  # idempotent
+        for key in RAY_NOISE:
+            logger.warning("prefix %s suffix", key)
+        logger.warning("a real problem")
+    finally:
+        logging.getLogger("ray").removeHandler(handler)
+    err = capsys.readouterr().err
+    assert "a real problem" in err
+    assert not any(key in err for key in RAY_NOISE), err
+
+
+def test_cli_progress_writes_no_escape_codes_or_carriage_returns_to_a_pipe():
+    out = subprocess.run(
+        [sys.executable, "-m", "train.evaluate", "--policy", "goal", "--episodes", "4",
+         "--max-cycles", "20", "--progress"],
+        capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    for stream in (out.stdout, out.stderr):
+        assert "\x1b" not in stream and "\r" not in stream
