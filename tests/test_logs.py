@@ -1,5 +1,5 @@
-"""What a user sees in logs: no known-harmless Ray noise, no colour codes or progress-bar
-carriage returns when the output is not a terminal."""
+"""What a user sees in logs: no known-harmless Ray noise, no colour codes when the output is
+not a terminal."""
 
 from __future__ import annotations
 
@@ -27,11 +27,21 @@ def test_quiet_ray_logs_drops_only_the_listed_noise(capsys):
     assert not any(key in err for key in RAY_NOISE), err
 
 
-def test_cli_progress_writes_no_escape_codes_or_carriage_returns_to_a_pipe():
+def test_cli_progress_writes_no_escape_codes_to_a_pipe():
     out = subprocess.run(
         [sys.executable, "-m", "train.evaluate", "--policy", "goal", "--episodes", "4",
          "--max-cycles", "20", "--progress"],
         capture_output=True, text=True, timeout=300, check=True,
     )  # fmt: skip
     for stream in (out.stdout, out.stderr):
-        assert "\x1b" not in stream and "\r" not in stream
+        assert "\x1b" not in stream
+
+
+def test_env_warnings_carry_no_colour_codes():
+    code = (
+        "from colav_env import colav_v0; e = colav_v0.parallel_env(); e.reset(seed=0); e.render()"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True)  # fmt: skip
+    assert "render() called without render_mode" in out.stderr
+    assert "\x1b" not in out.stderr

@@ -458,7 +458,7 @@ def _wait(refs: list, sizes: list[int], progress: bool, allow_partial: bool) -> 
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=sum(sizes), desc="episodes", unit="ep", file=sys.stderr, disable=None)
+        bar = tqdm(total=sum(sizes), desc="episodes", unit="ep", file=sys.stderr)
     try:
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

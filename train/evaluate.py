@@ -384,7 +384,7 @@ def run_episodes(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, desc="episodes", unit="ep", file=sys.stderr, disable=None)
+        bar = tqdm(total=episodes, desc="episodes", unit="ep", file=sys.stderr)
     finished = np.zeros(episodes, dtype=bool)
     partial = False
     try:

@@ -378,9 +378,8 @@ def train(args: Args) -> Path:
             if args.progress_bar:
                 from tqdm import tqdm
 
-                # disable=None: no bar when stderr is not a terminal (no \r spam in logs)
                 self.bar = tqdm(total=total, initial=start, unit="agent-step", file=sys.stderr,
-                                dynamic_ncols=True, disable=None)  # fmt: skip
+                                dynamic_ncols=True)  # fmt: skip
 
         def wall(self) -> float:
             return wall0 + time.perf_counter() - self.t0
