@@ -11,9 +11,13 @@ from train.distributed import RAY_NOISE, quiet_ray_logs
 
 
 def test_quiet_ray_logs_drops_only_the_listed_noise(capsys):
-    logger = logging.getLogger("ray.rllib.some_module")
+    logger = logging.getLogger("ray.colav_test_noise")
+    logger.disabled, logger.propagate = False, True
+    logger.setLevel(logging.WARNING)
+    ray_logger = logging.getLogger("ray")
+    ray_logger.disabled = False
     handler = logging.StreamHandler(sys.stderr)
-    logging.getLogger("ray").addHandler(handler)
+    ray_logger.addHandler(handler)
     try:
         quiet_ray_logs()
         quiet_ray_logs()  # idempotent
@@ -21,7 +25,7 @@ def test_quiet_ray_logs_drops_only_the_listed_noise(capsys):
             logger.warning("prefix %s suffix", key)
         logger.warning("a real problem")
     finally:
-        logging.getLogger("ray").removeHandler(handler)
+        ray_logger.removeHandler(handler)
     err = capsys.readouterr().err
     assert "a real problem" in err
     assert not any(key in err for key in RAY_NOISE), err
