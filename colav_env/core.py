@@ -399,6 +399,7 @@ class BatchedCore:
             active += frac > 0
             np.maximum(avoid, np.minimum(frac, 1.0), out=avoid)
             conflict = np.maximum(conflict, conf)
+        K.diag_roots_rows(self.diagnostics)
         K.finish_rows(
             self.q, self.v, self.goal, self.q_meas, self.err_norm, self.t, self.min_dist,
             actions, self.R, step_min, active, avoid, conflict, exceeded, goal_before, S,

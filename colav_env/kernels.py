@@ -429,17 +429,9 @@ def _cubic(c0, c1, c2, c3, t):
     return c0 + t * (c1 + t * (c2 + t * c3))
 
 
-@_jit
-def _hold_min(p, w, al, hsub, n):
-    """Smallest distance ‖p + w τ + ½ α τ²‖ at an interior local minimum τ ∈ (0, h), or 1e300.
-
-    Under a zero-order hold the relative position of two agents is this parabola in τ (p, w,
-    α = relative position, velocity, acceleration at the hold's start, each (n,)). The
-    squared distance has derivative 2 g(τ), g the cubic (p + wτ + ½ατ²)·(w + ατ); its interior
-    minima are the −→+ sign changes of g. [0, h] is split at the roots of g' into pieces on
-    which g is monotone, and a sign change on a piece is bisected to the last bit. The caller
-    takes the end points (the substep samples) itself.
-    """
+@_inline
+def _cubic_coefficients(p, w, al, n):
+    """(c0, c1, c2, c3) of g(τ) = (p + wτ + ½ατ²)·(w + ατ) = c0 + c1 τ + c2 τ² + c3 τ³."""
     pw = 0.0
     pa = 0.0
     ww = 0.0
@@ -451,13 +443,32 @@ def _hold_min(p, w, al, hsub, n):
         ww += w[k] * w[k]
         wa += w[k] * al[k]
         aa += al[k] * al[k]
-    c0, c1, c2, c3 = pw, pa + ww, 1.5 * wa, 0.5 * aa
-    # cheap exits (the common case): g keeps one sign on [0, h] — a lower bound >= 0 (the
-    # distance grows) or an upper bound < 0 (it shrinks): no interior minimum
+    return pw, pa + ww, 1.5 * wa, 0.5 * aa
+
+
+@_inline
+def _monotone_over_hold(c0, c1, c2, c3, hsub):
+    """True when g keeps one sign on [0, h] (the common case): a lower bound >= 0 (the
+    distance grows) or an upper bound < 0 (it shrinks) — then no interior minimum."""
     hh = hsub * hsub
     if c0 + min(c1, 0.0) * hsub + min(c2, 0.0) * hh >= 0.0:
-        return 1e300
-    if c0 + max(c1, 0.0) * hsub + max(c2, 0.0) * hh + c3 * hh * hsub < 0.0:
+        return True
+    return c0 + max(c1, 0.0) * hsub + max(c2, 0.0) * hh + c3 * hh * hsub < 0.0
+
+
+@_jit
+def _hold_min(p, w, al, hsub, n):
+    """Smallest distance ‖p + w τ + ½ α τ²‖ at an interior local minimum τ ∈ (0, h), or 1e300.
+
+    Under a zero-order hold the relative position of two agents is this parabola in τ (p, w,
+    α = relative position, velocity, acceleration at the hold's start, each (n,)). The
+    squared distance has derivative 2 g(τ), g the cubic (p + wτ + ½ατ²)·(w + ατ); its interior
+    minima are the −→+ sign changes of g. [0, h] is split at the roots of g' into pieces on
+    which g is monotone, and a sign change on a piece is bisected to the last bit. The caller
+    takes the end points (the substep samples) itself.
+    """
+    c0, c1, c2, c3 = _cubic_coefficients(p, w, al, n)
+    if _monotone_over_hold(c0, c1, c2, c3, hsub):
         return 1e300
     # roots of g'(τ) = c1 + 2 c2 τ + 3 c3 τ² inside (0, h) split [0, h] into monotone pieces
     qa, qb, qc = 3.0 * c3, 2.0 * c2, c1
@@ -737,15 +748,19 @@ def _step_impl(
             _advance_scene(b, q, v, u, hist, slot, hsub, n)
             _measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, state, q_meas,
                            err_norm, d, tmp)  # fmt: skip
-            _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, tmp)
+            _check_scene(b, q, v, q_meas, bound, n, exceeded, diag)
             for k in range(n):
                 rel[k] = q[b, 0, k] - q[b, 1, k]
             dist = _pnorm(rel, n)
-            step_min = min(step_min, dist, _hold_min(p0, w0, a0, hsub, n))
+            step_min = min(step_min, dist)
+            c0, c1, c2, c3 = _cubic_coefficients(p0, w0, a0, n)
+            if not _monotone_over_hold(c0, c1, c2, c3, hsub):  # rare: a closest approach
+                step_min = min(step_min, _hold_min(p0, w0, a0, hsub, n))
             for i in range(2):
                 if frac[i] > 0:
                     active[i] += 1.0
                 avoid[i] = max(avoid[i], min(frac[i], 1.0))
+        _diag_roots(b, diag)
         _finish_scene(
             b, q, v, goal, q_meas, err_norm, t, min_dist, actions, Rdet, n,
             step_min, active, avoid, conflict, exceeded, g_before, S,
@@ -755,17 +770,27 @@ def _step_impl(
 
 
 @_inline
-def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, tmp):
+def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
     """Run-time checks after a substep of scene b: ‖d_i‖ = ‖q̂_j − q_j‖ against the declared
-    bound (``exceeded``), and the step's largest error and speed into ``diag``."""
+    bound (``exceeded``), and the step's largest squared error and speed into ``diag``."""
     for i in range(2):
+        e2 = 0.0
+        s2 = 0.0
         for k in range(n):
-            tmp[k] = q_meas[b, i, k] - q[b, 1 - i, k]
-        e = _pnorm(tmp, n)
-        if not e <= bound[i]:  # NaN counts as exceeded
+            x = q_meas[b, i, k] - q[b, 1 - i, k]
+            e2 += x * x
+            s2 += v[b, i, k] * v[b, i, k]
+        if not e2 <= bound[i] * bound[i]:  # NaN counts as exceeded
             exceeded[i] = 1.0
-        diag[b, i, 0] = max(diag[b, i, 0], e)
-        diag[b, i, 1] = max(diag[b, i, 1], _pnorm(v[b, i], n))
+        diag[b, i, 0] = max(diag[b, i, 0], e2)  # squares here; _diag_roots takes the roots
+        diag[b, i, 1] = max(diag[b, i, 1], s2)
+
+
+@_inline
+def _diag_roots(b, diag):
+    for i in range(2):
+        diag[b, i, 0] = math.sqrt(diag[b, i, 0])
+        diag[b, i, 1] = math.sqrt(diag[b, i, 1])
 
 
 # ---- the same pieces row by row, for the NumPy path (user-defined models or controllers)
@@ -786,12 +811,18 @@ def advance_rows(q, v, u, hist, slot, hsub):
 
 
 @_jit
+def diag_roots_rows(diag):
+    """:func:`_diag_roots` for every scene (the NumPy path's end of step)."""
+    for b in range(diag.shape[0]):
+        _diag_roots(b, diag)
+
+
+@_jit
 def check_rows(q, v, q_meas, bound, exceeded, diag):
     """:func:`_check_scene` for every scene: exceeded (B, 2), diag (B, 2, 2)."""
     n = q.shape[2]
-    tmp = np.empty(n)
     for b in range(q.shape[0]):
-        _check_scene(b, q, v, q_meas, bound, n, exceeded[b], diag, tmp)
+        _check_scene(b, q, v, q_meas, bound, n, exceeded[b], diag)
 
 
 @_jit
