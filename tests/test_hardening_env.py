@@ -8,6 +8,7 @@ import pytest
 
 from colav_env import colav_v0, make_config
 from shields import AvoidanceShield
+from tests.models import ConstantError
 
 
 def _zero(env):
@@ -40,22 +41,8 @@ def test_a_non_finite_state_raises_instead_of_running_blind():
         env.step(_zero(env))
 
 
-class _NaNModel:
-    def bound(self, eta_other):
-        return 0.5
-
-    def history_substeps(self, h):
-        return 0
-
-    def n_uniform(self, n):
-        return 0
-
-    def error(self, ctx):
-        return np.full_like(ctx.q_other, np.nan)
-
-
 def test_a_nan_measurement_counts_as_exceeding_its_bound():
-    env = colav_v0.parallel_env(sensing=(_NaNModel(), _NaNModel()))
+    env = colav_v0.parallel_env(sensing=(ConstantError(0.5, np.nan), ConstantError(0.5, np.nan)))
     _, infos = env.reset(seed=0)
     assert infos["agent_0"]["sensing_bound_exceeded"] == 1.0
 

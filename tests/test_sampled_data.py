@@ -21,6 +21,7 @@ from shields.design.sampled import (
     certified_slack,
     minimal_window,
 )
+from tests.models import ConstantError
 from train.policies import aggressive_policy, goal_policy
 
 PAPER = dict(mu=(50.0, 60.0), eta=(4.0, 5.0), delta=(1.5, 1.5), R=(5.5, 5.5), r_star=1.0)
@@ -240,22 +241,9 @@ def test_env_min_distance_sees_a_pass_between_samples():
 
 
 # ------------------------------------------------------------------------------ bound check
-class Liar:
+def Liar():  # noqa: N802  (reads as a model class in the tests)
     """A user sensing model that declares Δ = 0.5 m but errs by 0.8 m."""
-
-    def bound(self, eta_other):
-        return 0.5
-
-    def history_substeps(self, h):
-        return 0
-
-    def n_uniform(self, n):
-        return 0
-
-    def error(self, ctx):
-        d = np.zeros_like(ctx.q_other)
-        d[:, 0] = 0.8
-        return d
+    return ConstantError(0.5, 0.8)
 
 
 def test_a_model_exceeding_its_declared_bound_is_flagged_and_warned_once():
