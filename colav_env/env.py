@@ -101,13 +101,16 @@ class ColavParallelEnv(ParallelEnv):
     ``max_cycles`` policy steps.
 
     ## Infos (per agent, floats, identical keys at reset and every step)
-    ``distance`` true distance at the end of the step [m]; ``min_distance`` minimum true
-    distance over every substep so far this episode [m]; ``measured_distance`` ‖q_i − q̂_j‖
-    of the latest measurement [m]; ``collision`` 1 if the true distance was ≤ r* in the step;
-    ``cost`` 1 if it was ≤ r (the avoidance region Ω, the safe-RL cost signal);
-    ``detected``; ``at_goal`` (this agent within tolerance and slow); ``success`` (1 when
-    the episode ended with both at their goals). A shield adds ``shield_active``, ``avoidance`` and
-    ``in_conflict``.
+    ``distance`` true distance at the end of the step [m]; ``min_distance`` the exact
+    minimum true distance so far this episode, between physics samples too (the relative
+    motion under a zero-order hold is a parabola; its minimum is solved exactly) [m];
+    ``measured_distance`` ‖q_i − q̂_j‖ of the latest measurement [m]; ``collision`` 1 if the
+    true distance was ≤ r* in the step; ``cost`` 1 if it was ≤ r (the avoidance region Ω, the
+    safe-RL cost signal); ``detected``; ``at_goal`` (this agent within tolerance and slow);
+    ``success`` (1 when the episode ended with both at their goals);
+    ``sensing_bound_exceeded`` (1 if a measurement's error exceeded this agent's declared
+    Δ_i in the step: the theorem's guarantee is void there; warned once per env). A shield
+    adds ``shield_active``, ``avoidance`` and ``in_conflict``.
 
     ## Starting state
     ``scenario="random"``: straight paths through a common random point, starts and goals
@@ -123,7 +126,8 @@ class ColavParallelEnv(ParallelEnv):
     pairs (``mu``, ``k`` or ``eta``, ``R``, ``sensing``). Defaults: the paper's Sec. V.
 
     ## Version history
-    * v0: initial release.
+    * v0: initial release; ``min_distance``/``collision``/``cost`` exact between samples and
+      the ``sensing_bound_exceeded`` info added (the shield's design covers the hold).
 
     ## Example
     >>> from colav_env import colav_v0
