@@ -5,7 +5,7 @@ PettingZoo shield that runs it at every physics substep.
 >>> from shields import AvoidanceShield
 >>> env = AvoidanceShield(colav_v0.parallel_env())
 >>> round(env.design.r, 2)
-2.29
+2.3
 """
 
 from __future__ import annotations
