@@ -17,7 +17,6 @@ episodes count never depends on how they ended — is written (atomically), mark
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -134,24 +133,19 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     from train.cli import Interrupts
 
+    def work() -> dict[str, Any]:
+        if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
+            raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
+        return certify(policy=a.policy, episodes=a.episodes, seed=a.seed,
+                       n_scenes=a.n_scenes, max_cycles=a.max_cycles,
+                       confidence=a.confidence, progress=a.progress, ray=a.ray,
+                       ray_chunks=a.ray_chunks, trust_pickle=a.trust_pickle,
+                       scenario=a.scenario)  # fmt: skip
+
     with Interrupts() as stop:
-        try:
-            if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
-                raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
-            cert = certify(policy=a.policy, episodes=a.episodes, seed=a.seed,
-                           n_scenes=a.n_scenes, max_cycles=a.max_cycles,
-                           confidence=a.confidence, progress=a.progress, ray=a.ray,
-                           ray_chunks=a.ray_chunks, trust_pickle=a.trust_pickle,
-                           scenario=a.scenario)  # fmt: skip
-        except (ValueError, ConnectionError) as exc:
-            print(f"train.certify: {exc}", file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, RuntimeError) as exc:
-            if stop.signum is None and isinstance(exc, RuntimeError):
-                raise
-            print(f"train.certify: {stop.name or 'interrupted'} before any episode finished; "
-                  "nothing written", file=sys.stderr)  # fmt: skip
-            return stop.exit_code()
+        cert, code = stop.run("train.certify", work)
+        if code is not None:
+            return code
         if a.json:  # first: a second signal must not cost the certificate
             atomic_write_json(a.json, cert)
         c = int(100 * a.confidence)

@@ -7,7 +7,10 @@ import ast
 import dataclasses
 import inspect
 import signal
+import sys
 import textwrap
+from collections.abc import Callable
+from typing import Any
 
 __all__ = ["field_docs", "dataclass_parser", "given_fields", "Interrupts"]
 
@@ -101,6 +104,23 @@ class Interrupts:
     @property
     def name(self) -> str:
         return "" if self.signum is None else signal.Signals(self.signum).name
+
+    def run(self, prog: str, work: Callable[[], Any]) -> tuple[Any, int | None]:
+        """``work()`` under the CLIs' error contract: ``(result, None)``; or, after one line on
+        stderr, ``(None, 2)`` for a ``ValueError``/``ConnectionError`` (bad input, no cluster)
+        and ``(None, 128 + signum)`` for an interrupt before any episode finished. A
+        ``RuntimeError`` without a signal is a bug and propagates."""
+        try:
+            return work(), None
+        except (ValueError, ConnectionError) as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return None, 2
+        except (KeyboardInterrupt, RuntimeError) as exc:
+            if self.signum is None and isinstance(exc, RuntimeError):
+                raise
+            print(f"{prog}: {self.name or 'interrupted'} before any episode finished; "
+                  "nothing written", file=sys.stderr)  # fmt: skip
+            return None, self.exit_code()
 
     def exit_code(self) -> int:
         """128 + the signal's number (130 for SIGINT, 143 for SIGTERM); 130 if none was

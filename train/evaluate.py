@@ -850,36 +850,33 @@ def main(argv: list[str] | None = None) -> int:
 
     add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
     a = p.parse_args(argv)
+
+    def work():
+        if a.episodes < 1 or a.n_scenes < 1:
+            raise ValueError("--episodes and --n-scenes must be >= 1")
+        return maybe_ray(
+            a.ray,  # None: the plain local evaluate(), no Ray at all
+            chunks=a.ray_chunks,
+            policy=a.policy,
+            shield=a.shield,
+            episodes=a.episodes,
+            seed=a.seed,
+            n_scenes=a.n_scenes,
+            error_scale=a.error_scale,
+            unshielded_agent=a.unshielded_agent,
+            record=6 if a.figures else 0,
+            progress=a.progress,
+            allow_partial=True,  # SIGINT/SIGTERM: keep the finished episodes
+            trust_pickle=a.trust_pickle,
+            scenario=a.scenario,
+            max_cycles=a.max_cycles,
+        )
+
     with Interrupts() as stop:
-        try:
-            if a.episodes < 1 or a.n_scenes < 1:
-                raise ValueError("--episodes and --n-scenes must be >= 1")
-            summary, res = maybe_ray(
-                a.ray,  # None: the plain local evaluate(), no Ray at all
-                chunks=a.ray_chunks,
-                policy=a.policy,
-                shield=a.shield,
-                episodes=a.episodes,
-                seed=a.seed,
-                n_scenes=a.n_scenes,
-                error_scale=a.error_scale,
-                unshielded_agent=a.unshielded_agent,
-                record=6 if a.figures else 0,
-                progress=a.progress,
-                allow_partial=True,  # SIGINT/SIGTERM: keep the finished episodes
-                trust_pickle=a.trust_pickle,
-                scenario=a.scenario,
-                max_cycles=a.max_cycles,
-            )
-        except (ValueError, ConnectionError) as exc:
-            print(f"train.evaluate: {exc}", file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, RuntimeError) as exc:
-            if stop.signum is None and isinstance(exc, RuntimeError):
-                raise
-            print(f"train.evaluate: {stop.name or 'interrupted'} before any episode finished; "
-                  "nothing written", file=sys.stderr)  # fmt: skip
-            return stop.exit_code()
+        out, code = stop.run("train.evaluate", work)
+        if code is not None:
+            return code
+        summary, res = out
         # a second signal while writing cannot leave a half-written file: each is atomic
         name = run_label(a.policy, shield=a.shield, error_scale=a.error_scale,
                          unshielded_agent=a.unshielded_agent, scenario=a.scenario,
