@@ -218,16 +218,14 @@ class TestOnALocalCluster:
         assert isinstance(info.value, ray.exceptions.RayTaskError)
 
     def test_ctrl_c_keeps_the_finished_chunks_when_partial_results_are_allowed(self, monkeypatch):
-        real_wait, first, state = ray.wait, [], {"done": False}
+        real_wait, first = ray.wait, []
 
         def wait_then_interrupt(pending, **kwargs):  # Ctrl-C once the first chunk finished
-            if not first:
-                first.append(pending[0])
-            if state["done"]:
+            if first:  # the second call: the first chunk is in, the others still listed
                 raise KeyboardInterrupt
-            ready, rest = real_wait(pending, **kwargs)
-            state["done"] = first[0] in ready
-            return ready, rest
+            first.append(pending[0])
+            real_wait([pending[0]], num_returns=1)  # deterministic: whichever finishes first
+            return [pending[0]], list(pending[1:])
 
         monkeypatch.setattr(ray, "wait", wait_then_interrupt)
         kw = dict(policy="goal", episodes=9, seed=3, max_cycles=40)
@@ -236,14 +234,13 @@ class TestOnALocalCluster:
         assert got["partial"] and res.partial
         # the finished chunks from the first on: seeds 3 … 3 + k - 1, nothing after a gap
         k = got["episodes"]
-        assert k in (3, 6) and len(res.seed) == k and got["seeds"] == [3, 3 + k - 1]
+        assert k == 3 and len(res.seed) == k and got["seeds"] == [3, 3 + k - 1]
         np.testing.assert_array_equal(res.seed, 3 + np.arange(k))
         want, _ = ev.evaluate(**{**kw, "episodes": k})
         assert got["min_distance"] == want["min_distance"]
         assert got["mean_return"] == want["mean_return"]
         with pytest.raises(KeyboardInterrupt):
             first.clear()
-            state["done"] = False
             monkeypatch.setattr(ray, "wait", wait_then_interrupt)
             dist.evaluate_on_ray(None, chunks=3, **kw)
 
