@@ -238,17 +238,25 @@ _NORMALIZER_KEYS = {
 }  # fmt: skip
 
 
-def read_normalizer(path: str | Path) -> dict[str, Any]:
-    """The statistics saved by :func:`save_normalizer`, checked."""
-    path = Path(path)
+def _read_json(path: Path, *, missing: str, wrong: str) -> dict[str, Any]:
+    """A colav JSON artefact (a dict with our ``format``), or ArtefactError naming the file
+    and the problem: ``missing``, not JSON, or ``wrong`` (another kind of file)."""
     if not path.is_file():
-        raise ArtefactError(path, "no such file (the observation statistics)")
+        raise ArtefactError(path, missing)
     try:
         d = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ArtefactError(path, f"not JSON (truncated?): {exc}") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise ArtefactError(path, f"not {FORMAT} observation statistics")
+        raise ArtefactError(path, wrong)
+    return d
+
+
+def read_normalizer(path: str | Path) -> dict[str, Any]:
+    """The statistics saved by :func:`save_normalizer`, checked."""
+    path = Path(path)
+    d = _read_json(path, missing="no such file (the observation statistics)",
+                   wrong=f"not {FORMAT} observation statistics")  # fmt: skip
     for key, kind in _NORMALIZER_KEYS.items():
         v = d.get(key)
         ok = isinstance(v, kind) or (
@@ -409,14 +417,8 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     if not path.is_dir():
         raise ArtefactError(path, "not a checkpoint directory")
     state_path = path / STATE_FILE
-    if not state_path.is_file():
-        raise ArtefactError(state_path, "no such file: not a train.ppo checkpoint")
-    try:
-        state = json.loads(state_path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtefactError(state_path, f"not JSON (truncated?): {exc}") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ArtefactError(state_path, f"not a {FORMAT} checkpoint state")
+    state = _read_json(state_path, missing="no such file: not a train.ppo checkpoint",
+                       wrong=f"not a {FORMAT} checkpoint state")  # fmt: skip
     for key in ("num_timesteps", "n_updates"):
         if not (isinstance(state.get(key), int) and state[key] >= 0):
             raise ArtefactError(
