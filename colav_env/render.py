@@ -526,7 +526,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: floa
     into one (their durations are added), so ``n_frames`` can be less than ``len(frames)``.
 
     :param frames: sequence of uint8 (H, W, 3) arrays, all the same shape.
-    :param path: destination file (its directory must exist).
+    :param path: destination file (its directory is created if missing).
     :param fps: playback rate [frames/s], > 0.
     :return: the destination path.
     """

@@ -62,7 +62,7 @@ def test_registered_in_pettingzoo():
 def test_spaces_are_built_once():
     env = colav_v0.parallel_env()
     assert env.observation_space("agent_0") is env.observation_space("agent_1")
-    assert env.action_space("agent_0") is env.action_space("agent_0")
+    assert env.action_space("agent_0") is env.action_space("agent_1")
 
 
 # ---------------------------------------------------------------- determinism

@@ -46,8 +46,10 @@ def trace(shield: bool, use_kernels: bool, sensing, n_dof: int = 2, steps: int =
 @pytest.mark.parametrize("name", list(SENSING))
 @pytest.mark.parametrize("shield", [False, True])
 def test_compiled_core_matches_the_numpy_path(name, shield):
-    """Stated tolerance 1e-9: the kernels use libm's cos/sin/log and scalar sums where NumPy
-    uses its own vectorised transcendental functions and BLAS-free reductions, so results may
+    """Stated tolerance 1e-9: both paths draw the same uniforms and call the same compiled
+    noise and adversary samplers, but the NumPy path runs the sensing models and the
+    controller through their Python protocols, which round in another order (``Scaled``
+    multiplies the sum of its terms there, each term in the compiled core), so results may
     differ in the last bits; the unshielded exact case has identical arithmetic and must be
     bit-identical."""
     fast = trace(shield, True, SENSING[name])

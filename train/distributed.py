@@ -334,13 +334,10 @@ def _policy_payload(policy: str, trust_pickle: bool) -> dict[str, bytes] | None:
 def _use_assigned_cpus() -> None:
     """Run the compiled core's parallel kernel on this task's CPUs only (numba would use
     every core of the node in each task)."""
+    import numba  # always installed: colav_env's core is numba-compiled kernels
     import ray
 
     cpus = int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1)) or 1
-    try:
-        import numba
-    except ImportError:  # the pure-numpy core
-        return
     numba.set_num_threads(max(1, min(cpus, numba.config.NUMBA_NUM_THREADS)))
 
 
