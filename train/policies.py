@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from colav_env import paper
 from colav_env.single import goal_seeking_action
 
 __all__ = [
@@ -32,15 +33,15 @@ def dof_of(obs: np.ndarray) -> int:
 
 
 def goal_policy(
-    obs: np.ndarray, *, kp: float = 8.0, mu_bar: tuple[float, float] = (25.0, 30.0)
+    obs: np.ndarray, *, kp: float = paper.KP, mu_bar: tuple[float, float] = paper.MU_BAR
 ) -> np.ndarray:
     """Sec. V's objective: ũ = K_p (q^d − q) saturated at μ̄ (erratum fixed: μ̄ ũ/‖ũ‖).
 
     In action units (u^o = μ̄_i a for ‖a‖ ≤ 1) that is a = (K_p/μ̄_i)(q^d − q) radially
     clipped to norm 1; the agent index comes from the observation's one-hot.
 
-    :param kp: K_p [1/s²]
-    :param mu_bar: (μ̄_1, μ̄_2) [m/s²] of the env the policy drives
+    :param kp: K_p [1/s²] (default: the paper's)
+    :param mu_bar: (μ̄_1, μ̄_2) [m/s²] of the env the policy drives (default: the paper's)
     """
     n = dof_of(obs)
     mu_i = obs[..., 3 * n + 1 :] @ np.asarray(mu_bar, dtype=float)

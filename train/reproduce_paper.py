@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 import shields  # noqa: E402
-from colav_env import EnvConfig, colav_v0, sensing  # noqa: E402
+from colav_env import EnvConfig, colav_v0, paper, sensing  # noqa: E402
 from colav_env.atomic import atomic_savefig, atomic_write_json  # noqa: E402
 from colav_env.render import AGENT_COLORS, save_gif  # noqa: E402
 from train.cli import field_docs  # noqa: E402
@@ -58,15 +58,15 @@ __all__ = [
     "main",
 ]
 
-# ---- Sec. V constants (the paper's numbers, not options) ----------------------------------
-MAX_CYCLES = 400  # policy steps of dt = 0.05 s: the paper's 20 s horizon
-KP = 8.0  # K_p [1/s²]
-MU_BAR = (25.0, 30.0)  # μ̄_i = μ_i / 2 [m/s²] for μ = (50, 60)
+# ---- Sec. V constants (the paper's numbers, not options: colav_env.paper) ------------------
+MAX_CYCLES = paper.HORIZON  # policy steps of dt = 0.05 s: the paper's 20 s horizon
+KP = paper.KP  # K_p [1/s²]
+MU_BAR = paper.MU_BAR  # μ̄_i = μ_i / 2 [m/s²]
 PAPER = {  # what Sec. V reports, for the summary
-    "r": 2.33,
-    "theta": [0.63, 0.66],
-    "r_bar": [3.81, 3.88],
-    "eps": 0.01,
+    "r": paper.R_AVOID,
+    "theta": list(paper.THETA),
+    "r_bar": list(paper.R_BAR),
+    "eps": paper.EPS,
     "claim": "Omega is never entered; the agents decelerate in the conflict region, "
     "oscillate toward opposite sides and then reach their goals",
 }
@@ -129,14 +129,14 @@ def make_design(which: str) -> shields.Design:
     including the noise-free one, whose own Δ is 0 — uses the same shield."""
     if which == "paper":
         return shields.design(
-            mu=(50, 60),
-            eta=(4, 5),
-            delta=(1.5, 1.5),
-            R=(5.5, 5.5),
-            r_star=1,
-            eps=0.01,
-            r=2.33,
-            theta_step=0.01,
+            mu=paper.MU,
+            eta=paper.ETA,
+            delta=paper.DELTA,
+            R=paper.R,
+            r_star=paper.R_STAR,
+            eps=paper.EPS,
+            r=paper.R_AVOID,
+            theta_step=0.01,  # the paper reports θ to 0.01 rad
         )
     if which == "optimal":
         return shields.design_for(colav_v0.parallel_env(scenario="paper"))
@@ -445,7 +445,8 @@ def print_table(summary: dict[str, Any]) -> None:
     print(
         f"design ({summary['setup']['design_choice']}): r = {d['r']:.3f} m, theta = "
         f"({d['theta'][0]:.4f}, {d['theta'][1]:.4f}) rad, r_bar = ({d['r_bar'][0]:.3f}, "
-        f"{d['r_bar'][1]:.3f}) m   [paper: r = 2.33, theta = (0.63, 0.66), r_bar = (3.81, 3.88)]"
+        f"{d['r_bar'][1]:.3f}) m   [paper: r = {PAPER['r']}, theta = {tuple(PAPER['theta'])}, "
+        f"r_bar = {tuple(PAPER['r_bar'])}]"
     )
     head = (
         f"{'seed':>4} {'substep':>8} {'min dist':>9} {'at t':>6} {'in Omega':>8} "
