@@ -9,55 +9,108 @@ import inspect
 import signal
 import sys
 import textwrap
-from collections.abc import Callable
-from typing import Any
+import types
+import typing
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "given_fields", "Interrupts"]
+__all__ = ["field_docs", "dataclass_parser", "parse_into", "given_fields", "Interrupts"]
+
+T = TypeVar("T")
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """Each dataclass field's docstring (the string literal after it), for ``--help``."""
-    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    """Each dataclass field's docstring (the string literal after it), for ``--help``; a
+    subclass sees its bases' fields' docstrings too."""
     docs = {}
-    for node, nxt in zip(body, body[1:], strict=False):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        for node, nxt in zip(body, body[1:], strict=False):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
     return docs
 
 
-_SCALARS = {"int": int, "float": float, "str": str}
+class _StoreTuple(argparse.Action):
+    """``nargs="+"`` into a tuple (a ``tuple[T, ...]`` field gets a tuple, not a list)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, tuple(values))
 
 
 def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.ArgumentParser:
     """An ``ArgumentParser`` with one ``--flag`` per field of the ``Args`` dataclass ``cls``.
 
-    Field docstrings become the help, followed by the default; ``bool`` fields get
-    ``--x/--no-x``; ``T | None`` fields take a ``T``; ``list[T]`` and ``tuple[T, ...]``
-    fields take one or more ``T``. Parse with ``cls(**vars(parser.parse_args(argv)))``.
+    Each field needs a docstring: it becomes the help, followed by the default. The field's
+    type makes the flag:
+
+    - ``bool``: ``--x`` and ``--no-x``;
+    - ``T | None``: takes a ``T`` (``None``, the usual default, when not given);
+    - ``Literal[a, b, ...]``: one of those values;
+    - ``list[T]``, ``tuple[T, ...]``: one or more ``T`` (a list or a tuple);
+    - ``int``, ``float``, ``str``, ``Path``, any ``T(str)``: one value.
+
+    ``dataclasses.field(metadata=...)`` adds ``"const"`` (the value may be left out:
+    ``--x`` alone gives ``const``) and ``"metavar"`` (the value's name in ``--help``). The
+    flags of fields inherited from a base (such as :class:`train.ray_cluster.RayArgs`) come
+    after the class's own. Parse with :func:`parse_into`.
     """
     docs = field_docs(cls)
+    hints = typing.get_type_hints(cls)
     p = argparse.ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    for f in dataclasses.fields(cls):
+    inherited = {f.name for base in cls.__mro__[1:] if dataclasses.is_dataclass(base)
+                 for f in dataclasses.fields(base)}  # fmt: skip
+    for f in sorted(dataclasses.fields(cls), key=lambda f: f.name in inherited):
+        if not docs.get(f.name):
+            raise TypeError(f"{cls.__qualname__}.{f.name} has no docstring (its --help)")
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        doc = docs.get(f.name, "")
-        kind = str(f.type).replace(" | None", "")
-        if kind == "bool":
-            p.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=doc)
-        elif kind.startswith(("list[", "tuple[")):
-            item = _SCALARS[kind.split("[", 1)[1].split(",")[0].rstrip("]").strip()]
-            p.add_argument(flag, type=item, nargs="+", default=default, help=doc)
+        kind = hints[f.name]
+        options = typing.get_args(kind)
+        if typing.get_origin(kind) in (typing.Union, types.UnionType) and type(None) in options:
+            (kind,) = (o for o in options if o is not type(None))
+        origin = typing.get_origin(kind)
+        kw: dict[str, Any] = {"default": default, "help": docs[f.name].replace("%", "%%")}
+        if kind is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif origin is typing.Literal:
+            kw["choices"] = typing.get_args(kind)
+            kw["type"] = type(kw["choices"][0])
+        elif origin in (list, tuple):
+            kw["type"] = typing.get_args(kind)[0]
+            kw["nargs"] = "+"
+            if origin is tuple:
+                kw["action"] = _StoreTuple
         else:
-            p.add_argument(flag, type=_SCALARS[kind], default=default, help=doc)
+            kw["type"] = kind
+        if "const" in f.metadata:
+            kw.update(nargs="?", const=f.metadata["const"])
+        if "metavar" in f.metadata:
+            kw["metavar"] = f.metadata["metavar"]
+        p.add_argument(flag, **kw)
     return p
+
+
+def parse_into(cls: type[T], parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> T:
+    """``cls`` from the command line ``argv`` (``None``: ``sys.argv[1:]``), parsed by
+    ``parser`` (from :func:`dataclass_parser`); a ``ValueError`` of ``cls``'s own checks
+    (``__post_init__``) exits like argparse's errors: the usage, the message, status 2."""
+    ns = parser.parse_args(argv)
+    try:
+        return cls(**vars(ns))
+    except ValueError as exc:
+        parser.error(str(exc))
+        raise  # unreachable: parser.error exits
 
 
 def given_fields(parser: argparse.ArgumentParser, argv: list[str] | None) -> set[str]:
