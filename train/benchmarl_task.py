@@ -40,7 +40,7 @@ from torchrl.envs import EnvBase
 
 from colav_env.config import make_config
 from colav_env.torchrl import make_env, rollout_metrics
-from train.cli import dataclass_parser
+from train.cli import dataclass_parser, parse_into
 
 __all__ = ["ColavTask", "ColavTaskClass", "DEFAULT_CONFIG", "Args", "run", "main"]
 
@@ -147,7 +147,7 @@ class ColavTask(Task):
 
 
 # ------------------------------------------------------------------ a short experiment
-@dataclass
+@dataclass(frozen=True)
 class Args:
     """Command-line arguments of ``python -m train.benchmarl_task`` (each field a ``--flag``)."""
 
@@ -181,7 +181,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p = dataclass_parser(
         Args, prog="python -m train.benchmarl_task", description=__doc__.split("\n")[0]
     )
-    return Args(**vars(p.parse_args(argv)))
+    return parse_into(Args, p, argv)
 
 
 _ALGORITHMS = ("mappo", "ippo", "masac", "isac", "maddpg", "iddpg")

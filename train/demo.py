@@ -18,7 +18,6 @@ Steps, top to bottom:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import subprocess
 import sys
@@ -32,7 +31,7 @@ import numpy as np
 from colav_env import make_config
 from colav_env.atomic import atomic_savefig, atomic_write_json, atomic_write_text
 from train import evaluate as ev
-from train.cli import field_docs
+from train.cli import dataclass_parser, parse_into
 
 #: the env's policy step [s] (the trajectory figures' time axis)
 DT = make_config().dt
@@ -40,9 +39,9 @@ DT = make_config().dt
 __all__ = ["Args", "main"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Args:
-    """Arguments of ``python -m train.demo``."""
+    """Command-line arguments of ``python -m train.demo`` (each field is a ``--flag``)."""
 
     out: str = "results"
     """output directory"""
@@ -72,23 +71,8 @@ class Args:
 
 
 def parse_args(argv: list[str] | None) -> Args:
-    docs = field_docs(Args)
-    d = Args()
-    p = argparse.ArgumentParser(prog="python -m train.demo", description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        default = getattr(d, f.name)
-        if f.name == "sweep_scales":
-            p.add_argument(flag, type=float, nargs="+", default=list(default), help=docs[f.name])
-        else:
-            p.add_argument(flag, type=type(default), default=default, help=docs[f.name])
-    ns = vars(p.parse_args(argv))
-    ns["sweep_scales"] = tuple(ns["sweep_scales"])
-    try:
-        return Args(**ns)
-    except ValueError as exc:
-        p.error(str(exc))
-        raise
+    p = dataclass_parser(Args, prog="python -m train.demo", description=__doc__.split("\n")[0])
+    return parse_into(Args, p, argv)
 
 
 def train_both(args: Args, out: Path) -> dict[str, Any]:

@@ -48,12 +48,12 @@ import numpy as np
 from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json
 from colav_env.config import make_config
 from train import artefacts as art
-from train.cli import dataclass_parser, given_fields
+from train.cli import dataclass_parser, given_fields, parse_into
 
 __all__ = ["Args", "train", "main", "parse_args", "atomic_write_json"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Args:
     """Command-line arguments of ``python -m train.ppo`` (each field is a ``--flag``)."""
 
@@ -116,7 +116,7 @@ OUTPUTS = (
 
 def parse_args(argv: list[str] | None = None) -> Args:
     p = dataclass_parser(Args, prog="python -m train.ppo", description=__doc__.split("\n")[0])
-    args = Args(**vars(p.parse_args(argv)))
+    args = parse_into(Args, p, argv)
     if args.resume is not None:
         args = resume_args(args, given_fields(p, argv))
     validate(args)

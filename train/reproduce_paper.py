@@ -24,14 +24,13 @@ Run ``python -m train.reproduce_paper --help``. The default run takes ~25 s
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import matplotlib
 
@@ -44,7 +43,7 @@ import shields  # noqa: E402
 from colav_env import EnvConfig, colav_v0, paper, sensing  # noqa: E402
 from colav_env.atomic import atomic_savefig, atomic_write_json  # noqa: E402
 from colav_env.render import AGENT_COLORS, save_gif  # noqa: E402
-from train.cli import field_docs  # noqa: E402
+from train.cli import dataclass_parser, parse_into  # noqa: E402
 from train.policies import goal_policy  # noqa: E402
 
 __all__ = [
@@ -87,7 +86,7 @@ class Args:
 
     out: str = "results/paper"
     """output directory for fig4_trajectories.png, fig5_distance.png, summary.json, paper.gif"""
-    design: str = "paper"
+    design: Literal["paper", "optimal"] = "paper"
     """'paper': the paper's design, r = 2.33 m with theta rounded up to 0.01 rad (theta =
     (0.63, 0.66) rad, r_bar = (3.81, 3.88) m); 'optimal': the solver's own optimum for this
     env (what AvoidanceShield(env, design=None) solves)"""
@@ -480,36 +479,12 @@ def print_table(summary: dict[str, Any]) -> None:
 
 def parse_args(argv: Sequence[str] | None = None) -> Args:
     """Parse the command line into :class:`Args` (argparse exits with status 2 on error)."""
-    docs = field_docs(Args)
-    default = Args()
-    p = argparse.ArgumentParser(
+    p = dataclass_parser(
+        Args,
         prog="python -m train.reproduce_paper",
         description="Reproduce the paper's Sec. V example (Figs. 4-5) and summarise it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", default=default.out, help=docs["out"])
-    p.add_argument("--design", default=default.design, choices=("paper", "optimal"),
-                   help=docs["design"])  # fmt: skip
-    p.add_argument("--seeds", type=int, nargs="+", default=list(default.seeds), help=docs["seeds"])
-    p.add_argument(
-        "--substeps", type=int, nargs="+", default=list(default.substeps), help=docs["substeps"]
-    )
-    p.add_argument("--gif", action=argparse.BooleanOptionalAction, default=default.gif,
-                   help=docs["gif"])  # fmt: skip
-    p.add_argument("--gif-every", type=int, default=default.gif_every, help=docs["gif_every"])
-    ns = p.parse_args(argv)
-    try:
-        return Args(
-            out=ns.out,
-            design=ns.design,
-            seeds=tuple(ns.seeds),
-            substeps=tuple(ns.substeps),
-            gif=ns.gif,
-            gif_every=ns.gif_every,
-        )
-    except ValueError as exc:
-        p.error(str(exc))
-        raise  # unreachable: p.error exits
+    return parse_into(Args, p, argv)
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from colav_env.atomic import atomic_write_json
-from train.cli import dataclass_parser
+from train.cli import dataclass_parser, parse_into
 
 __all__ = [
     "Args",
@@ -71,7 +71,7 @@ ENV_NAME = "colav_v0"
 POLICY = "shared"
 
 
-@dataclass
+@dataclass(frozen=True)
 class Args:
     """Command-line arguments of ``python -m train.rllib_ppo`` (each field is a ``--flag``)."""
 
@@ -93,7 +93,7 @@ class Args:
     num_envs_per_env_runner: int = 1
     """envs each runner steps in turn"""
     num_cpus: int | None = None
-    """CPUs of the local cluster (default: this machine's; ignored with --address)"""
+    """CPUs of the local cluster (None: this machine's; ignored with --address)"""
     train_batch_size: int = 4000
     """env steps per iteration (each env step is one step of both agents)"""
     minibatch_size: int = 512
@@ -120,7 +120,7 @@ class Args:
 
 def parse_args(argv: list[str] | None = None) -> Args:
     p = dataclass_parser(Args, prog="python -m train.rllib_ppo", description=__doc__.split("\n")[0])
-    args = Args(**vars(p.parse_args(argv)))
+    args = parse_into(Args, p, argv)
     validate(args)
     return args
 

@@ -41,7 +41,7 @@ from colav_env.atomic import atomic_write, atomic_write_json
 from colav_env.config import make_config
 from colav_env.torchrl import GROUP, env_factory, rollout_metrics
 from shields import design_for
-from train.cli import dataclass_parser
+from train.cli import dataclass_parser, parse_into
 
 __all__ = ["Args", "parse_args", "make_actor", "make_critic", "train", "main"]
 
@@ -52,7 +52,7 @@ VALUE = (GROUP, "state_value")
 LOSSES = ("loss_objective", "loss_critic", "loss_entropy")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Args:
     """Command-line arguments of ``python -m train.torchrl_mappo`` (each field a ``--flag``)."""
 
@@ -98,7 +98,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     p = dataclass_parser(
         Args, prog="python -m train.torchrl_mappo", description=__doc__.split("\n")[0]
     )
-    args = Args(**vars(p.parse_args(argv)))
+    args = parse_into(Args, p, argv)
     validate(args)
     return args
 
