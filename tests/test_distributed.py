@@ -3,7 +3,6 @@ private loopback cluster and on a running one joined by address; the --ray CLI p
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import os
@@ -25,6 +24,8 @@ ray = pytest.importorskip("ray")
 
 from train import distributed as dist  # noqa: E402
 from train import evaluate as ev  # noqa: E402
+from train import ray_cluster as rc  # noqa: E402
+from train.cli import dataclass_parser, parse_into  # noqa: E402
 
 # Ray clusters share ~/.ray (auth token, sessions): run every Ray test on one xdist worker
 pytestmark = pytest.mark.xdist_group("ray")
@@ -149,15 +150,14 @@ def test_chunk_bounds_rejects_empty(episodes, chunks):
     ],
 )
 def test_loopback_addresses_are_recognised(address, loopback):
-    assert dist._is_loopback(address) is loopback
+    assert rc._is_loopback(address) is loopback
 
 
 def test_ray_argument_parsing_and_local_fallback():
-    p = argparse.ArgumentParser()
-    dist.add_ray_argument(p)
-    assert p.parse_args([]).ray is None
-    assert p.parse_args(["--ray"]).ray == dist.LOCAL
-    a = p.parse_args(["--ray", "127.0.0.1:6379", "--ray-chunks", "3"])
+    p = dataclass_parser(dist.RayArgs, prog="test", description="")
+    assert parse_into(dist.RayArgs, p, []) == dist.RayArgs(ray=None, ray_chunks=None)
+    assert parse_into(dist.RayArgs, p, ["--ray"]).ray == dist.LOCAL
+    a = parse_into(dist.RayArgs, p, ["--ray", "127.0.0.1:6379", "--ray-chunks", "3"])
     assert (a.ray, a.ray_chunks) == ("127.0.0.1:6379", 3)
     # no --ray: the plain local evaluation, without starting Ray
     assert not ray.is_initialized()

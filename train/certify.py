@@ -16,15 +16,17 @@ episodes count never depends on how they ended — is written (atomically), mark
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from colav_env.atomic import atomic_write_json
 from train import evaluate as ev
+from train.cli import Interrupts, dataclass_parser, parse_into
+from train.ray_cluster import RayArgs
 
-__all__ = ["clopper_pearson_upper", "certify", "main"]
+__all__ = ["clopper_pearson_upper", "certify", "Args", "main"]
 
 
 def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
@@ -98,40 +100,36 @@ def certify(
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m train.certify",
-        description=__doc__.split("\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    p.add_argument(
-        "--policy",
-        default="aggressive",
-        help="random, goal, aggressive or a train.ppo run directory (see train.evaluate)",
-    )
-    p.add_argument(
-        "--trust-pickle",
-        action="store_true",
-        help="allow pickled policies (SB3 .zip, RLlib checkpoints): only from trusted sources",
-    )
-    p.add_argument("--episodes", type=int, default=300_000)
-    p.add_argument("--seed", type=int, default=0, help="episode e uses seed + e")
-    p.add_argument("--n-scenes", type=int, default=4096, help="episodes run in parallel")
-    p.add_argument(
-        "--max-cycles",
-        type=int,
-        default=100,
-        help="policy steps per episode (the encounter happens in the first ~3 s)",
-    )
-    p.add_argument("--scenario", default="random")
-    p.add_argument("--confidence", type=float, default=0.95)
-    p.add_argument("--json", type=Path, help="write the certificate here")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
-    from train.distributed import add_ray_argument
+@dataclass(frozen=True)
+class Args(RayArgs):
+    """Command-line arguments of ``python -m train.certify`` (each field is a ``--flag``)."""
 
-    add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
-    a = p.parse_args(argv)
-    from train.cli import Interrupts
+    policy: str = "aggressive"
+    """random, goal, aggressive or a train.ppo run directory (see train.evaluate)"""
+    trust_pickle: bool = False
+    """allow pickled policies (SB3 .zip, RLlib checkpoints): only from trusted sources"""
+    episodes: int = 300_000
+    """episodes behind the shield (with none of them a collision, the bound is ~3/episodes
+    at 95%)"""
+    seed: int = 0
+    """episode e uses seed + e"""
+    n_scenes: int = 4096
+    """episodes run in parallel"""
+    max_cycles: int = 100
+    """policy steps per episode (the encounter happens in the first ~3 s)"""
+    scenario: str = "random"
+    """random or paper (as train.evaluate)"""
+    confidence: float = 0.95
+    """confidence of the one-sided Clopper-Pearson upper bounds"""
+    json: Path | None = None
+    """write the certificate here"""
+    progress: bool = True
+    """show a progress bar"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = dataclass_parser(Args, prog="python -m train.certify", description=__doc__.split("\n")[0])
+    a = parse_into(Args, p, argv)
 
     def work() -> dict[str, Any]:
         if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:

@@ -16,7 +16,6 @@ per-episode CSV and a markdown table.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -25,7 +24,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -34,6 +33,7 @@ from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.sensing import Scaled
 from train.policies import BUILTIN, EpisodeRandomPolicy, goal_policy
+from train.ray_cluster import RayArgs
 
 __all__ = [
     "clopper_pearson",
@@ -797,64 +797,58 @@ def run_label(
     return " ".join(parts)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m train.evaluate",
-        description=__doc__.split("\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    p.add_argument(
-        "--policy",
-        default="goal",
-        help="random, goal, aggressive, or a train.ppo run directory (policy.safetensors); "
-        "see --trust-pickle for SB3 .zip and RLlib checkpoints",
-    )
-    p.add_argument(
-        "--trust-pickle",
-        action="store_true",
-        help="allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint): "
-        "loading them runs any code they hold, so only for files from a trusted source",
-    )
-    p.add_argument(
-        "--shield",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="evaluate behind the avoidance shield",
-    )
-    p.add_argument("--episodes", type=int, default=1000, help="number of episodes")
-    p.add_argument("--seed", type=int, default=10_000, help="episode e uses seed + e")
-    p.add_argument("--n-scenes", type=int, default=256, help="episodes run in parallel")
-    p.add_argument("--scenario", default="random", help="random or paper")
-    p.add_argument("--max-cycles", type=int, default=300, help="policy steps per episode")
-    p.add_argument(
-        "--error-scale",
-        type=float,
-        default=1.0,
-        help="multiply every sensing error (design kept for scale 1)",
-    )
-    p.add_argument(
-        "--unshielded-agent",
-        type=int,
-        choices=(0, 1),
-        default=None,
-        help="leave this agent without the avoidance law (Remark 4.2)",
-    )
-    p.add_argument("--json", type=Path, help="write the summary JSON here")
-    p.add_argument("--csv", type=Path, help="write per-episode results here")
-    p.add_argument("--md", type=Path, help="write a markdown table here")
-    p.add_argument("--figures", type=Path, help="directory for the figures")
-    p.add_argument("--video", type=Path, help="record the first episode as an mp4 here")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True)
-    from train.cli import Interrupts
-    from train.distributed import add_ray_argument, maybe_ray
+@dataclass(frozen=True)
+class Args(RayArgs):
+    """Command-line arguments of ``python -m train.evaluate`` (each field is a ``--flag``)."""
 
-    add_ray_argument(p)  # --ray [ADDRESS], --ray-chunks N
-    a = p.parse_args(argv)
+    policy: str = "goal"
+    """random, goal, aggressive, or a train.ppo run directory (policy.safetensors); see
+    --trust-pickle for SB3 .zip and RLlib checkpoints"""
+    trust_pickle: bool = False
+    """allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint):
+    loading them runs any code they hold, so only for files from a trusted source"""
+    shield: bool = True
+    """evaluate behind the avoidance shield"""
+    episodes: int = 1000
+    """number of episodes"""
+    seed: int = 10_000
+    """episode e uses seed + e"""
+    n_scenes: int = 256
+    """episodes run in parallel"""
+    scenario: str = "random"
+    """random or paper"""
+    max_cycles: int = 300
+    """policy steps per episode"""
+    error_scale: float = 1.0
+    """multiply every sensing error (design kept for scale 1)"""
+    unshielded_agent: Literal[0, 1] | None = None
+    """leave this agent without the avoidance law (Remark 4.2)"""
+    json: Path | None = None
+    """write the summary JSON here"""
+    csv: Path | None = None
+    """write per-episode results here"""
+    md: Path | None = None
+    """write a markdown table here"""
+    figures: Path | None = None
+    """directory for the figures"""
+    video: Path | None = None
+    """record the first episode as an mp4 here"""
+    progress: bool = True
+    """show a progress bar"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    from train.cli import Interrupts, dataclass_parser, parse_into
+    from train.ray_cluster import Evaluation, maybe_ray
+
+    p = dataclass_parser(Args, prog="python -m train.evaluate", description=__doc__.split("\n")[0])
+    a = parse_into(Args, p, argv)
 
     def work():
         if a.episodes < 1 or a.n_scenes < 1:
             raise ValueError("--episodes and --n-scenes must be >= 1")
         return maybe_ray(
+            Evaluation.of(sys.modules[__name__]),  # this module's functions, run on Ray
             a.ray,  # None: the plain local evaluate(), no Ray at all
             chunks=a.ray_chunks,
             policy=a.policy,

@@ -1,4 +1,5 @@
-"""Built-in scripted policies, batched over observations.
+"""Built-in scripted policies, batched over observations, and the fixed-size batches
+trained networks run in.
 
 Each maps observations (..., obs_dim) — the layout of :class:`colav_env.ColavParallelEnv` —
 to actions (..., n) in the action space, so they run on the PettingZoo env, the VecEnv and
@@ -21,6 +22,8 @@ __all__ = [
     "EpisodeRandomPolicy",
     "BUILTIN",
     "dof_of",
+    "FORWARD_BLOCK",
+    "forward_in_blocks",
 ]
 
 
@@ -116,3 +119,24 @@ BUILTIN: dict[str, Callable] = {
     "aggressive": aggressive_policy,
     "random": random_policy,
 }
+
+
+#: rows per forward pass of a trained network: every call has this shape, so an episode's
+#: action does not depend on how many scenes share its batch (torch's CPU kernels round
+#: small batches differently; measured here below 8 rows)
+FORWARD_BLOCK = 256
+
+
+def forward_in_blocks(fn: Callable[[np.ndarray], np.ndarray], flat: np.ndarray) -> np.ndarray:
+    """``fn`` over (M, obs_dim) rows in blocks of :data:`FORWARD_BLOCK` (the last zero-padded),
+    so each row's result is computed in a call of the same shape whatever M is."""
+    out = []
+    for i in range(0, len(flat), FORWARD_BLOCK):
+        block = flat[i : i + FORWARD_BLOCK]
+        n = len(block)
+        if n < FORWARD_BLOCK:
+            block = np.concatenate(
+                [block, np.zeros((FORWARD_BLOCK - n, flat.shape[1]), block.dtype)]
+            )
+        out.append(np.asarray(fn(block))[:n])
+    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)

@@ -330,7 +330,7 @@ class RLlibPolicy:
         normed = np.stack(
             [self.filters[f"agent_{i}"](obs[..., i, :], update=False) for i in agents], axis=-2
         )
-        from train.evaluate import forward_in_blocks
+        from train.policies import forward_in_blocks
 
         def act(block: np.ndarray) -> np.ndarray:
             with torch.no_grad():
@@ -349,7 +349,7 @@ def train(args: Args) -> Path:
     from ray.rllib.algorithms.ppo import PPOConfig  # noqa: F401  (sets up RLlib's loggers)
     from ray.tune.registry import register_env
 
-    from train.distributed import quiet_ray_logs, ray_session
+    from train.ray_cluster import quiet_ray_logs, ray_session
 
     quiet_ray_logs()
 
