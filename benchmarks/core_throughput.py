@@ -5,7 +5,7 @@
 Measured, each as the median of ``--repeats`` timings of ``--steps`` policy steps with the
 shield on and the paper's sensing (delay + noise + bias):
 
-* ``vecenv``: ``colav_env.make_vec_env(B, shield=True).step`` — the whole SB3 step:
+* ``vecenv``: ``shields.make_vec_env(B).step`` (the shielded VecEnv) — the whole SB3 step:
   physics, law and sensing at every substep, observations, rewards, infos, auto-resets;
 * ``core``: ``BatchedCore.step`` alone (what the VecEnv adds on top is the info views);
 * ``core 1 thread``: the same with numba limited to one thread;
@@ -145,7 +145,7 @@ def compile_cost() -> dict[str, float]:
         "from shields import AvoidanceShield; "
         "e = AvoidanceShield(colav_env.colav_v0.parallel_env()); e.reset(seed=0); "
         "e.step({a: np.zeros(2) for a in e.agents}); "
-        "v = colav_env.make_vec_env(128, shield=True, seed=0); v.reset(); "
+        "import shields; v = shields.make_vec_env(128, seed=0); v.reset(); "
         "v.step(np.zeros((256, 2), np.float32)); print(time.perf_counter() - t0)"
     )
     out = {}
@@ -171,14 +171,14 @@ def main() -> int:
     p.add_argument("--vmas", action="store_true", help="also time VMAS 1.5.2 (pip install vmas)")
     a = p.parse_args()
 
-    from colav_env import make_vec_env
+    from shields import design_of, make_vec_env
     from shields.law import k_a
 
     B = a.scenes
     print(f"machine: {os.cpu_count()} CPUs, {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()}, numpy {np.__version__}, numba {nb.__version__}, "
           f"numba threads {nb.get_num_threads()}, load {os.getloadavg()[0]:.2f}")  # fmt: skip
-    venv = make_vec_env(B, shield=True, seed=0)
+    venv = make_vec_env(B, seed=0)
     venv.reset()
     core = venv.core
     S = core.substeps
@@ -204,7 +204,7 @@ def main() -> int:
     nb.set_num_threads(threads)
 
     # the baseline on the same kind of state
-    d = venv.design
+    d = design_of(venv)
     q, v = core.q.copy(), core.v.copy()
     hist, qm = core.hist.copy(), core.q_meas.copy()
     state = core.rng_state.copy()
@@ -245,10 +245,8 @@ def main() -> int:
         table["vmas_navigation_agent_steps_per_s"] = vm
         table["colav_vecenv_agent_steps_per_s"] = ours
 
-    arrays = ("q", "v", "goal", "hist", "q_meas", "err_norm", "t", "min_dist", "rng_state",
-              "_out_obs", "_out_reward", "_out_term", "_out_trunc", "_out_info", "_sc_vec",
-              "_sc_agent")  # fmt: skip
-    nbytes = sum(getattr(core, k).nbytes for k in arrays)
+    records = (core._state(), core._out, core._sc)  # the state, outputs and scratch
+    nbytes = sum(x.nbytes for rec in records for x in rec)
     print(
         f"\nmemory: {nbytes / B:.0f} bytes per scene ({nbytes / 2**20:.1f} MiB at B = {B}; "
         f"delay history {core.hist.nbytes / B:.0f} B/scene, H = {core.H} substeps)"

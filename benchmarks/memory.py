@@ -9,7 +9,7 @@ temporaries, allocator slack). Here each B runs in a fresh interpreter that
 1. imports ``colav_env``, builds and steps a 16-scene shielded VecEnv (numba compiled,
    libraries loaded) and reads its resident set size (``VmRSS`` of ``/proc/self/status``):
    the baseline;
-2. builds ``make_vec_env(B, shield=True)`` (the paper's sensing), resets it and steps it
+2. builds ``shields.make_vec_env(B)`` (the paper's sensing), resets it and steps it
    ``--steps`` times with random actions (auto-resets included), and reads ``VmRSS`` and the
    peak ``VmHWM`` again.
 
@@ -32,7 +32,7 @@ CHILD = r"""
 import json, sys
 import numpy as np
 sys.path.insert(0, {repo!r})
-from colav_env.vec_env import make_vec_env
+from shields import make_vec_env
 
 def status(key):
     for line in open("/proc/self/status"):
@@ -41,14 +41,14 @@ def status(key):
     raise RuntimeError(f"no {{key}} in /proc/self/status")
 
 rng = np.random.default_rng(0)
-warm = make_vec_env(16, shield=True, seed=0)
+warm = make_vec_env(16, seed=0)
 warm.reset()
 for _ in range(5):
     warm.step(rng.uniform(-1, 1, (warm.num_envs, 2)).astype(np.float32))
 warm.close()
 del warm
 base = status("VmRSS")
-env = make_vec_env({scenes}, shield=True, seed=0)
+env = make_vec_env({scenes}, seed=0)
 env.reset()
 for _ in range({steps}):
     env.step(rng.uniform(-1, 1, (env.num_envs, 2)).astype(np.float32))
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         print("memory.py: --scenes and --steps must be >= 1", file=sys.stderr)
         return 2
     rows = []
-    print(f"VecEnv(B, shield=True), paper sensing, {a.steps} steps; RSS growth over a warmed-up "
+    print(f"shields.make_vec_env(B), paper sensing, {a.steps} steps; RSS growth over a warmed-up "
           "16-scene process")  # fmt: skip
     print(f"{'B':>8} {'base MiB':>9} {'grown MiB':>10} {'B/scene':>9} {'peak B/scene':>13} "
           f"{'slope B/scene':>14}")  # fmt: skip

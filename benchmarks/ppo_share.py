@@ -30,7 +30,9 @@ def main() -> int:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from colav_env.vec_env import ColavVecEnv, make_vec_env
+    from colav_env.vec_env import ColavVecEnv
+    from colav_env.vec_env import make_vec_env as plain_vec_env
+    from shields import make_vec_env as shielded_vec_env
     from train.ppo import Args
 
     args = Args()
@@ -51,7 +53,8 @@ def main() -> int:
         return out
 
     ColavVecEnv.step_wait, ColavVecEnv.reset = step_wait, reset
-    venv = make_vec_env(args.n_scenes, shield=a.shield, seed=0, max_cycles=args.max_cycles)
+    make_vec_env = shielded_vec_env if a.shield else plain_vec_env
+    venv = make_vec_env(args.n_scenes, seed=0, max_cycles=args.max_cycles)
     venv = VecNormalize(VecMonitor(venv), gamma=args.gamma)
     model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size,
                 n_epochs=args.n_epochs, learning_rate=args.learning_rate,

@@ -1,4 +1,5 @@
-"""colav_env: two double-integrator agents with bounded sensing error (PettingZoo).
+"""colav_env: double-integrator agents with bounded sensing error (PettingZoo); two, as in
+the paper. The shield and its fronts are in :mod:`shields`, which builds on this package.
 
 >>> from colav_env import colav_v0
 >>> env = colav_v0.parallel_env()
@@ -9,9 +10,9 @@ from __future__ import annotations
 from colav_env import colav_v0, sensing
 from colav_env.colav_v0 import env, parallel_env, raw_env
 from colav_env.config import AgentConfig, EnvConfig, RewardConfig, make_config
+from colav_env.controller import Controller
 from colav_env.core import BatchedCore
-from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
-from colav_env.single import ColavSingleEnv, register_gymnasium
+from colav_env.env import BASE_INFO_KEYS, ColavParallelEnv
 
 __all__ = [
     "colav_v0",
@@ -25,9 +26,8 @@ __all__ = [
     "make_config",
     "BatchedCore",
     "ColavParallelEnv",
-    "ColavSingleEnv",
+    "Controller",
     "BASE_INFO_KEYS",
-    "SHIELD_INFO_KEYS",
     "make_vec_env",
     "ColavVecEnv",
 ]
@@ -39,7 +39,18 @@ def __getattr__(name: str):
         from colav_env import vec_env
 
         return getattr(vec_env, name)
+    if name in _MOVED:
+        raise AttributeError(
+            f"colav_env.{name} moved to {_MOVED[name]} (shields builds on colav_env)"
+        )
     raise AttributeError(f"module 'colav_env' has no attribute {name!r}")
+
+
+_MOVED = {
+    "ColavSingleEnv": "shields.ColavSingleEnv",
+    "register_gymnasium": "shields.register_gymnasium",
+    "SHIELD_INFO_KEYS": "shields.SHIELD_INFO_KEYS",
+}
 
 
 def _register() -> None:
@@ -52,4 +63,3 @@ def _register() -> None:
 
 
 _register()
-register_gymnasium()

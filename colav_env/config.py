@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from colav_env import paper
 from colav_env.sensing import check_model, paper_sensing
 
 __all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "make_config"]
@@ -106,7 +107,8 @@ class RewardConfig:
 
 
 def _default_agents() -> tuple[AgentConfig, AgentConfig]:
-    return (AgentConfig(mu=50.0, k=6.25, R=5.5), AgentConfig(mu=60.0, k=6.0, R=5.5))
+    rows = zip(paper.MU, paper.K, paper.R, strict=True)
+    return tuple(AgentConfig(mu=m, k=k, R=R) for m, k, R in rows)
 
 
 @dataclass(frozen=True)
@@ -133,12 +135,12 @@ class EnvConfig:
 
     agents: tuple[AgentConfig, AgentConfig] = field(default_factory=_default_agents)
     n_dof: int = 2
-    r_star: float = 1.0
-    r: float = 2.33
+    r_star: float = paper.R_STAR
+    r: float = paper.R_AVOID
     arena: float = 10.0
-    dt: float = 0.05
+    dt: float = paper.DT
     substeps: int = 10
-    max_cycles: int = 400
+    max_cycles: int = paper.HORIZON
     scenario: str = "random"
     start_min_distance: float = 6.0
     goal_tolerance: float = 0.5
@@ -193,6 +195,11 @@ class EnvConfig:
             raise ValueError(
                 f"start_min_distance = {self.start_min_distance} must exceed r_star = {self.r_star}"
             )
+
+    @property
+    def n_agents(self) -> int:
+        """N, the number of agents (two: the paper's system)."""
+        return len(self.agents)
 
     @property
     def h(self) -> float:

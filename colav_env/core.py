@@ -1,26 +1,27 @@
-"""The batched core: B scenes of two agents, stepped together.
+"""The batched core: B scenes of N agents (two: the paper's system), stepped together.
 
 Every front (the PettingZoo env, the SB3 VecEnv) is a thin view of this class; the physics,
 the sensing and the per-substep controller exist here only.
 
-State arrays have the scene axis first: ``q, v, goal`` are (B, N, n) with N = 2 agents.
-Per policy step (``dt``), for each of ``substeps`` physics substeps of ``h = dt/substeps``:
+State arrays have the scene axis first: ``q, v, goal`` are (B, N, n). Per policy step
+(``dt``), for each of ``substeps`` physics substeps of ``h = dt/substeps``:
 
-1. the controller maps (u^o, q, q̇, q_i − q̂_j, detected) to u (DESIGN §2), using the
-   measurement taken at the start of the substep;
+1. the controller (:mod:`colav_env.controller`) maps (u^o, q̇_i, q_i − q̂_j, detected) to
+   u_i, using the measurement taken at the start of the substep;
 2. the exact zero-order-hold step integrates eq. (1);
 3. positions enter the delay history and each agent takes a fresh measurement
-   ``q̂_j = q_j + d_i`` from its sensing model.
+   ``q̂_j = q_j + d_i`` from its sensing model;
+4. the monitor checks the errors against their bounds and finds the exact smallest distance
+   over the hold.
 
 Randomness: scene b owns a xoshiro256** stream (``rng_state[b]``, seeded from
 ``numpy.random.SeedSequence``); scenario draws and sensing noise for that scene come from it
 alone, so a scene's trajectory does not depend on how many other scenes run beside it.
 
-Execution: with built-in sensing models and controllers the whole policy step runs in the
-compiled kernel (:mod:`colav_env.kernels`), parallel over scenes for large batches; a
-user-defined sensing model or controller runs the NumPy path :meth:`BatchedCore._step_numpy`
-through the Python protocols. Both consume the same random numbers in the same order and
-agree to rounding (tested).
+Execution: the whole policy step is one compiled kernel (:mod:`colav_env.step`), parallel
+over scenes for large batches, with the controller inlined. A user-defined (Python) sensing
+model runs the same compiled pieces with its ``error`` called in Python in between; both
+consume the same random numbers in the same order and agree to rounding (tested).
 """
 
 from __future__ import annotations
@@ -28,60 +29,30 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
-from colav_env import kernels as K
+from colav_env import paper
+from colav_env import step as K
 from colav_env.config import EnvConfig
-from colav_env.dynamics import damped_objective
-from colav_env.sensing import SensingContext
+from colav_env.controller import Controller, damped_controller
+from colav_env.rng import draw_uniforms, seed_states
+from colav_env.scenarios import reset_random_kernel
+from colav_env.sensing import NotCompilable, SensingContext, compile_sensing, pack_terms
+from colav_env.sensing_terms import measure_kernel
 
-__all__ = ["Controller", "DampedController", "BatchedCore", "StepOutput", "obs_dim"]
+__all__ = ["BatchedCore", "StepOutput", "obs_dim", "MAX_COORDINATE"]
 
-N_AGENTS = 2
 #: largest |coordinate| a fixed start may have [m, m/s]: squares of distances stay finite
 MAX_COORDINATE = 1e9
+#: from this many scenes on, a step runs over numba's thread pool
+PARALLEL_FROM = 64
 
 
-class Controller(Protocol):
-    """Per-substep controller hook.
-
-    Called with arrays over all scenes: ``u_o, q, v, q_hat_rel`` (B, N, n) where
-    ``q_hat_rel[:, i] = q_i − q̂_j`` is agent i's *measured* relative position, and
-    ``detected`` (B, N) bool. Returns ``(u, ua_frac, in_conflict)``: the control (B, N, n)
-    [m/s²], ‖u^a‖/μ̄_i (B, N) in [0, 1], and whether the perceived distance is inside the
-    full-avoidance radius h_i (B, N) bool.
-    """
-
-    def __call__(
-        self,
-        u_o: np.ndarray,
-        q: np.ndarray,
-        v: np.ndarray,
-        q_hat_rel: np.ndarray,
-        detected: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
-
-
-class DampedController:
-    """The default controller: eq. (2) with u^a ≡ 0, ``u = u^o − k_i q̇_i`` (no avoidance).
-
-    :param k: gains k_i, shape (N,) [1/s]
-    """
-
-    def __init__(self, k: np.ndarray) -> None:
-        self.k = np.asarray(k, dtype=float).reshape(N_AGENTS)
-
-    def __call__(self, u_o, q, v, q_hat_rel, detected):
-        zeros = np.zeros(detected.shape)
-        return damped_objective(u_o, v, self.k), zeros, zeros.astype(bool)
-
-
-def obs_dim(n: int) -> int:
+def obs_dim(n: int, n_agents: int) -> int:
     """Observation length for n DOF: goal-relative position, velocity, measured relative
-    position of the other agent (n each), the detection flag and a 2-way agent one-hot."""
-    return 3 * n + 1 + N_AGENTS
+    position of the other agent (n each), the detection flag and an N-way agent one-hot."""
+    return 3 * n + 1 + n_agents
 
 
 @dataclass
@@ -96,17 +67,22 @@ class StepOutput:
 
 
 class BatchedCore:
-    """B scenes of the two-agent system.
+    """B scenes of the N-agent system.
 
     :param config: the environment configuration
     :param n_scenes: B
+    :param controller: the per-substep :class:`colav_env.controller.Controller`; ``None``
+        for the env's own (the damped objective)
     """
 
-    def __init__(self, config: EnvConfig, n_scenes: int = 1) -> None:
+    def __init__(
+        self, config: EnvConfig, n_scenes: int = 1, controller: Controller | None = None
+    ) -> None:
         if not (isinstance(n_scenes, (int, np.integer)) and n_scenes >= 1):
             raise ValueError(f"n_scenes must be an int >= 1, got {n_scenes!r}")
         self.config = config
         self.B = B = int(n_scenes)
+        self.N = N = config.n_agents
         self.n = n = config.n_dof
         self.h = config.h
         self.substeps = config.substeps
@@ -119,50 +95,85 @@ class BatchedCore:
         self.models = [a.sensing for a in agents]
         self.n_uniform = [m.n_uniform(n) for m in self.models]
         self.H = 1 + max(m.history_substeps(self.h) for m in self.models)
-        self.r = config.r
         self.r_star = config.r_star
-        #: starts must be farther apart than this (the shield raises it to its r̄_i)
-        self.hypothesis_radius: float | None = None
-        self.controller: Controller = DampedController(self.k)
 
-        self.q = np.zeros((B, N_AGENTS, n))
-        self.v = np.zeros((B, N_AGENTS, n))
-        self.goal = np.zeros((B, N_AGENTS, n))
-        self.hist = np.zeros((B, self.H, N_AGENTS, n))  # scene-major: contiguous per scene
+        self.q = np.zeros((B, N, n))
+        self.v = np.zeros((B, N, n))
+        self.goal = np.zeros((B, N, n))
+        self.hist = np.zeros((B, self.H, N, n))  # scene-major: contiguous per scene
         self.ptr = 0
-        self.q_meas = np.zeros((B, N_AGENTS, n))  # agent i's measurement of agent j's position
-        self.err_norm = np.zeros((B, N_AGENTS))  # ‖d_i‖ of the latest measurement
+        self.q_meas = np.zeros((B, N, n))  # agent i's measurement of agent j's position
+        self.err_norm = np.zeros((B, N))  # ‖d_i‖ of the latest measurement
         self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
         self.min_dist = np.full(B, np.finfo(float).max)  # finite (the kernels assume it)
-        self.rng_state = K.seed_states([None] * B)
+        self.rng_state = seed_states([None] * B)
         try:
-            progs = [K.compile_sensing(m, n, self.h) for m in self.models]
-            self._terms = K.pack_terms(progs, n)
-        except K.NotCompilable:
-            self._terms = None  # a user-defined model: the NumPy path
-        #: run compiled kernels when possible (set False to force the NumPy path)
+            progs = [compile_sensing(m, n, self.h) for m in self.models]
+            self._terms = pack_terms(progs, n)
+        except NotCompilable:
+            self._terms = None  # a user-defined model: its error runs in Python
+        #: run the built-in models' compiled measurement (False: their Python ``error``)
         self.use_kernels = True
-        self._out_obs = np.zeros((B, N_AGENTS, obs_dim(n)), dtype=np.float32)
-        self._out_reward = np.zeros((B, N_AGENTS))
-        self._out_term = np.zeros(B, dtype=np.bool_)
-        self._out_trunc = np.zeros(B, dtype=np.bool_)
-        self._out_info = np.zeros((B, N_AGENTS, len(K.INFO_COLUMNS)))
-        #: (B, N, len(kernels.DIAG_COLUMNS)) per-agent diagnostics of the last step, from the
-        #: kernel itself: the largest measurement error ‖d_i‖ [m] and speed ‖q̇_i‖ [m/s] over
-        #: its substeps (the speed is largest at a hold's end: it is affine within a hold)
-        self.diagnostics = np.zeros((B, N_AGENTS, len(K.DIAG_COLUMNS)))
-        #: declared Δ_i with the run-time check's tolerance (``kernels.BOUND_RTOL``)
+        #: (B, N, len(step.DIAG_COLUMNS)) per-agent diagnostics of the last step, from the
+        #: kernel itself (:data:`colav_env.step.DIAG_COLUMNS`): the largest measurement
+        #: error, speed, applied control and measured distance over its substeps
+        self.diagnostics = np.zeros((B, N, len(K.DIAG_COLUMNS)))
+        #: declared Δ_i with the run-time check's tolerance (``step.BOUND_RTOL``)
         self._bound = self.delta * (1.0 + K.BOUND_RTOL)
         self._warned_bound = False
-        self._sc_vec = np.zeros((B, 11, 3 * n + 2))
-        self._sc_agent = np.zeros((B, 8, N_AGENTS))
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
+        self.use_controller(controller)
 
-    # ------------------------------------------------------------------ controller hook
-    def set_controller(self, controller: Controller | None) -> None:
-        """Install the per-substep controller (``None`` restores the default)."""
-        self.controller = DampedController(self.k) if controller is None else controller
+    # ------------------------------------------------------------------ the controller
+    def use_controller(self, controller: Controller | None) -> None:
+        """Run ``controller`` at every substep from the next step on (``None``: the env's
+        own damped objective). Its infos, ``cost`` radius, start clearance and regions
+        become the core's (:attr:`info_keys`, :attr:`r`, :attr:`start_clearance`)."""
+        if controller is None:
+            controller = damped_controller(self.k)
+        if not isinstance(controller, Controller):
+            raise TypeError(f"expected a colav_env.controller.Controller, got {controller!r}")
+        if controller.params.shape[0] != self.N:
+            raise ValueError(
+                f"controller {controller.name!r} has parameters for "
+                f"{controller.params.shape[0]} agents, the env has {self.N}"
+            )
+        kernels = K.kernels_for(controller.control)  # compiles (or loads) before any change
+        self.controller = controller
+        self._kernels = kernels
+        B, N, n, C = self.B, self.N, self.n, len(controller.info_keys)
+        cfg = self.config
+        self._ctl = K.Control(controller.params, controller.reduce_array)
+        self._par = K.Params(
+            self.mu_bar, self.R, self._w, int(self.substeps), float(self.h), float(self.r_star),
+            float(self.r), float(cfg.goal_tolerance), float(cfg.speed_tolerance),
+            bool(cfg.terminate_on_success), int(cfg.max_cycles),
+        )  # fmt: skip
+        self._out = K.Out(
+            np.zeros((B, N, obs_dim(n, N)), dtype=np.float32), np.zeros((B, N)),
+            np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.bool_),
+            np.zeros((B, N, len(K.BASE_INFO) + C)), self.diagnostics,
+        )  # fmt: skip
+        self._sc = K.scratch(B, N, n, C)
+
+    @property
+    def info_keys(self) -> tuple[str, ...]:
+        """The info keys of every step: :data:`colav_env.step.BASE_INFO` and the
+        controller's."""
+        return K.BASE_INFO + self.controller.info_keys
+
+    @property
+    def r(self) -> float:
+        """Radius [m] of the ``cost`` signal: the controller's (a shield's avoidance radius)
+        or the config's ``r``."""
+        c = self.controller.cost_radius
+        return self.config.r if c is None else c
+
+    @property
+    def start_clearance(self) -> float | None:
+        """Starts must be farther apart than this [m] (a shield's max r̄_i), or ``None``."""
+        return self.controller.start_clearance
 
     # ------------------------------------------------------------------ measurement
     def _measure(self, idx, uniforms: np.ndarray) -> None:
@@ -193,18 +204,18 @@ class BatchedCore:
 
     def _draw(self, scenes: Sequence[int], rows: int) -> np.ndarray:
         """U[0,1) draws (rows, len(scenes), K) from each scene's own stream."""
-        return K.draw_uniforms(self.rng_state, np.asarray(scenes), rows, sum(self.n_uniform))
+        return draw_uniforms(self.rng_state, np.asarray(scenes), rows, sum(self.n_uniform))
 
     # ------------------------------------------------------------------ reset
     def seed(self, seeds: Sequence[int | None]) -> None:
         """Seed scene b's stream from ``SeedSequence(seeds[b])`` (``None``: fresh entropy)."""
         if len(seeds) != self.B:
             raise ValueError(f"need {self.B} seeds, got {len(seeds)}")
-        self.rng_state = K.seed_states(list(seeds))
+        self.rng_state = seed_states(list(seeds))
 
     def seed_scene(self, b: int, seed: int | None) -> None:
         """Seed scene b's stream alone."""
-        self.rng_state[b] = K.seed_states([seed])[0]
+        self.rng_state[b] = seed_states([seed])[0]
 
     def _draw_random_scenarios(self, scenes: np.ndarray, q: np.ndarray, goal: np.ndarray):
         """Starts and goals whose straight paths cross at a common point (so they interact),
@@ -213,7 +224,7 @@ class BatchedCore:
         """
         L = self.config.arena
         clearance = self._start_clearance()
-        failed = K.reset_random_kernel(
+        failed = reset_random_kernel(
             np.asarray(scenes, dtype=np.int64), self.rng_state, L, clearance, q, goal, 12_800
         )
         if failed >= 0:
@@ -225,19 +236,20 @@ class BatchedCore:
 
     def _start_clearance(self) -> float:
         c = self.config.start_min_distance
-        return c if self.hypothesis_radius is None else max(c, self.hypothesis_radius)
+        return c if self.start_clearance is None else max(c, self.start_clearance)
 
     def _check_start(self, q0: np.ndarray, v0: np.ndarray, what: str) -> None:
         dist = float(np.linalg.norm(q0[0] - q0[1]))
-        if self.hypothesis_radius is not None and not dist > self.hypothesis_radius:
+        clear = self.start_clearance
+        if clear is not None and not dist > clear:
             raise ValueError(
                 f"{what}: initial distance {dist:.4g} m is inside the conflict region; "
-                f"Theorem 4.1 needs it > max r_bar_i = {self.hypothesis_radius:.4g} m"
+                f"Theorem 4.1 needs it > max r_bar_i = {clear:.4g} m"
             )
         if not dist > self.r_star:
             raise ValueError(f"{what}: initial distance {dist:.4g} m <= r_star = {self.r_star}")
         speed = np.linalg.norm(v0, axis=-1)
-        for i in range(N_AGENTS):
+        for i in range(self.N):
             if not speed[i] <= self.eta[i]:
                 raise ValueError(
                     f"{what}: agent_{i} initial speed {speed[i]:.4g} m/s exceeds "
@@ -275,11 +287,11 @@ class BatchedCore:
                 staged = []
                 for b in scenes:
                     if self.config.scenario == "paper":
-                        q0 = np.array([np.full(n, -8.0), np.full(n, 8.0)])
+                        q0 = np.array([np.full(n, -paper.START), np.full(n, paper.START)])
                         g0 = q0[::-1].copy()
                     else:
                         q0, g0 = q_new[b].copy(), g_new[b].copy()
-                    v0 = np.zeros((N_AGENTS, n))
+                    v0 = np.zeros((self.N, n))
                     if fixed:
                         q0 = self._option(options, "q", q0)
                         v0 = self._option(options, "v", v0)
@@ -297,7 +309,7 @@ class BatchedCore:
         self.min_dist[idx] = np.linalg.norm(self.q[idx, 0] - self.q[idx, 1], axis=-1)
         if self._terms is not None and self.use_kernels:
             types, coef, kdel, fpar = self._terms
-            K.measure_kernel(
+            measure_kernel(
                 np.asarray(scenes, dtype=np.int64), self.q, self.v, self.hist, self.ptr, types,
                 coef, kdel, fpar, self.rng_state, self.q_meas, self.err_norm,
             )  # fmt: skip
@@ -330,83 +342,38 @@ class BatchedCore:
         dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
         return dist[:, None] <= self.R[None, :]
 
-    def _controller_params(self):
-        """(mode, shielded, r, h, K^a) of a built-in controller, or None for another one."""
-        c = self.controller
-        if isinstance(c, DampedController) and np.array_equal(c.k, self.k):
-            return 0, np.zeros(N_AGENTS, np.bool_), 1.0, np.ones(N_AGENTS), np.zeros(N_AGENTS)
-        kernel_params = getattr(c, "kernel_params", None)
-        return None if kernel_params is None else kernel_params(self)
+    def _state(self) -> K.State:
+        return K.State(self.q, self.v, self.goal, self.hist, self.q_meas, self.err_norm, self.t,
+                       self.min_dist, self.rng_state)  # fmt: skip
+
+    def _sensing(self) -> K.Sensing:
+        if self._terms is None:  # a Python model: the terms are unused
+            types, coef, kdel, fpar = pack_terms([[] for _ in range(self.N)], self.n)
+        else:
+            types, coef, kdel, fpar = self._terms
+        return K.Sensing(types, coef, kdel, fpar, self._bound)
 
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
 
         The caller validates the actions (finite, right shape); this method assumes them.
         """
-        ctrl = self._controller_params() if (self._terms is not None and self.use_kernels) else None
-        if ctrl is None:
-            return self._step_numpy(actions)
-        mode, shielded, r_law, h_law, ka = ctrl
-        cfg = self.config
-        types, coef, kdel, fpar = self._terms
-        K.step_kernel(
-            self.q, self.v, self.goal, self.hist, self.ptr, self.q_meas, self.err_norm, self.t,
-            self.min_dist, self.rng_state, np.ascontiguousarray(actions, dtype=np.float64),
-            self.mu_bar, self.k, self.R, self._bound, types, coef, kdel, fpar,
-            mode, shielded, r_law, h_law, ka,
-            self.substeps, self.h, self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
-            cfg.terminate_on_success, cfg.max_cycles, self._w,
-            self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
-            self.diagnostics, self._sc_vec, self._sc_agent, parallel=self.B >= 64,
-        )  # fmt: skip
-        self.ptr = (self.ptr + self.substeps) % self.H
-        return self._outputs()
-
-    def _step_numpy(self, actions: np.ndarray) -> StepOutput:
-        """The NumPy path of :meth:`step`: the user-defined sensing models and controller run
-        through their Python protocols at every substep; the objective map, the integrator,
-        rewards, infos and observations are the compiled core's own (``kernels.*_rows``)."""
-        cfg = self.config
-        B, S, h = self.B, self.substeps, self.h
         actions = np.ascontiguousarray(actions, dtype=np.float64)
-        u_o = np.empty((B, N_AGENTS, self.n))
-        goal_before = np.empty((B, N_AGENTS))
-        K.begin_rows(self.q, self.goal, actions, self.mu_bar, u_o, goal_before)
-        U = self._draw(range(B), S)
-        step_min = np.full(B, 1e300)
-        active = np.zeros((B, N_AGENTS))
-        avoid = np.zeros((B, N_AGENTS))
-        conflict = np.zeros((B, N_AGENTS))
-        exceeded = np.zeros((B, N_AGENTS))
-        interior = np.empty(B)
-        self.diagnostics[:] = 0.0
-        detected = self.detected()
-        for s in range(S):
-            q_hat_rel = self.q - self.q_meas
-            u, frac, conf = self.controller(u_o, self.q, self.v, q_hat_rel, detected)
-            u = np.ascontiguousarray(u, dtype=np.float64)
-            p0 = np.ascontiguousarray(self.q[:, 0] - self.q[:, 1])
-            w0 = np.ascontiguousarray(self.v[:, 0] - self.v[:, 1])
-            a0 = np.ascontiguousarray(u[:, 0] - u[:, 1])
+        st, sens = self._state(), self._sensing()
+        if self._terms is not None and self.use_kernels:
+            kernel = self._kernels.parallel if self.B >= PARALLEL_FROM else self._kernels.serial
+            kernel(st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc)
+            self.ptr = (self.ptr + self.substeps) % self.H
+            return self._outputs()
+        # a sensing model in Python: the same pieces, its measurement taken in between
+        K.begin_rows(st, actions, self._par, self._out, self._sc)
+        U = self._draw(range(self.B), self.substeps)
+        for s in range(self.substeps):
             self.ptr = (self.ptr + 1) % self.H
-            K.advance_rows(self.q, self.v, u, self.hist, self.ptr, h)
+            self._kernels.control_rows(self.ptr, st, self._par, self._ctl, self._out, self._sc)
             self._measure(slice(None), U[s])
-            K.check_rows(self.q, self.v, self.q_meas, self._bound, exceeded, self.diagnostics)
-            dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
-            detected = dist[:, None] <= self.R[None, :]
-            K.hold_min_rows(p0, w0, a0, h, interior)
-            np.minimum(step_min, np.minimum(dist, interior), out=step_min)
-            active += frac > 0
-            np.maximum(avoid, np.minimum(frac, 1.0), out=avoid)
-            conflict = np.maximum(conflict, conf)
-        K.diag_roots_rows(self.diagnostics)
-        K.finish_rows(
-            self.q, self.v, self.goal, self.q_meas, self.err_norm, self.t, self.min_dist,
-            actions, self.R, step_min, active, avoid, conflict, exceeded, goal_before, S,
-            self.r_star, self.r, cfg.goal_tolerance, cfg.speed_tolerance,
-            cfg.terminate_on_success, cfg.max_cycles, self._w,
-            self._out_obs, self._out_reward, self._out_term, self._out_trunc, self._out_info,
-        )  # fmt: skip
+            K.monitor_rows(st, sens, self._par, self._out, self._sc)
+        K.finish_rows(st, actions, self._par, self._ctl, self._out, self._sc)
         return self._outputs()
 
     def _outputs(self) -> StepOutput:
@@ -422,8 +389,9 @@ class BatchedCore:
                 f"the state of scene(s) {bad[:8].tolist()} is not finite after the step: a "
                 "sensing model or controller returned NaN/inf or an overflowing value"
             )
-        info_arr = self._out_info.copy()
-        col = K.INFO_COLUMNS.index("sensing_bound_exceeded")
+        out = self._out
+        info_arr = out.info.copy()
+        col = K.BASE_INFO.index("sensing_bound_exceeded")
         if not self._warned_bound and info_arr[:, :, col].any():
             self._warned_bound = True
             b, i = np.argwhere(info_arr[:, :, col] > 0)[0]
@@ -434,24 +402,23 @@ class BatchedCore:
                 RuntimeWarning,
                 stacklevel=4,
             )
-        info = {k: info_arr[:, :, c] for c, k in enumerate(K.INFO_COLUMNS)}
+        info = {k: info_arr[:, :, c] for c, k in enumerate(self.info_keys)}
         return StepOutput(
-            self._out_obs.copy(), self._out_reward.copy(), self._out_term.copy(),
-            self._out_trunc.copy(), info,
-        )  # fmt: skip
+            out.obs.copy(), out.reward.copy(), out.terminated.copy(), out.truncated.copy(), info
+        )
 
     # ------------------------------------------------------------------ views
     def reset_info(self) -> dict[str, np.ndarray]:
         """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s."""
         dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
-        zeros = np.zeros((self.B, N_AGENTS))
+        zeros = np.zeros((self.B, self.N))
         goal = np.linalg.norm(self.goal - self.q, axis=-1)
         at_goal = (goal <= self.config.goal_tolerance) & (
             np.linalg.norm(self.v, axis=-1) <= self.config.speed_tolerance
         )
-        return {
-            "distance": np.repeat(dist[:, None], N_AGENTS, axis=1),
-            "min_distance": np.repeat(self.min_dist[:, None], N_AGENTS, axis=1),
+        info = {
+            "distance": np.repeat(dist[:, None], self.N, axis=1),
+            "min_distance": np.repeat(self.min_dist[:, None], self.N, axis=1),
             "measured_distance": np.linalg.norm(self.q - self.q_meas, axis=-1),
             "collision": zeros.copy(),
             "cost": zeros.copy(),
@@ -459,14 +426,13 @@ class BatchedCore:
             "at_goal": at_goal.astype(float),
             "success": zeros.copy(),
             "sensing_bound_exceeded": (~(self.err_norm <= self._bound[None, :])).astype(float),
-            "shield_active": zeros.copy(),
-            "avoidance": zeros.copy(),
-            "in_conflict": zeros.copy(),
         }
+        info.update({k: zeros.copy() for k in self.controller.info_keys})
+        return info
 
     def observations(self) -> np.ndarray:
         """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""
-        obs = np.empty((self.B, N_AGENTS, obs_dim(self.n)), dtype=np.float32)
+        obs = np.empty((self.B, self.N, obs_dim(self.n, self.N)), dtype=np.float32)
         K.observations_rows(self.q, self.v, self.goal, self.q_meas, self.R, obs)
         return obs
 
@@ -481,7 +447,7 @@ class BatchedCore:
         cfg, n = self.config, self.n
         span = 2 * max(cfg.arena, 8.0) * np.sqrt(n)
         travel = float(self.eta.max()) * cfg.dt * cfg.max_cycles
-        high = np.empty(obs_dim(n), dtype=np.float32)
+        high = np.empty(obs_dim(n, self.N), dtype=np.float32)
         high[0:n] = 1.01 * (span + travel)
         high[n : 2 * n] = 1.01 * float(self.eta.max())
         high[2 * n : 3 * n] = 1.01 * float(np.max(self.R + self.delta))

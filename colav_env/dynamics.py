@@ -1,6 +1,6 @@
-"""The action map and the damped objective, as array functions.
+"""The action map, as an array function.
 
-The integrator of eq. (1) itself lives in the compiled core (``kernels._advance_scene``:
+The integrator of eq. (1) itself lives in the compiled core (``step._advance_scene``:
 ``q ← q + v h + ½ u h²``, ``v ← v + u h``, exact for a control held over the substep).
 
 Shapes: vectors are (..., n) with a leading batch ``...`` (the core uses (B, N, n));
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from colav_env.kernels import V_TINY, objective_rows
+from colav_env.step import V_TINY, objective_rows
 
-__all__ = ["action_to_objective", "damped_objective", "V_TINY"]
+__all__ = ["action_to_objective", "V_TINY"]
 
 
 def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray:
@@ -33,13 +33,3 @@ def action_to_objective(a: np.ndarray, mu_bar: np.ndarray | float) -> np.ndarray
     out = np.empty((int(np.prod(batch, dtype=int)), n))
     objective_rows(np.ascontiguousarray(a).reshape(-1, n), mu.reshape(-1), out)  # the core's
     return out.reshape(a.shape)
-
-
-def damped_objective(u_o: np.ndarray, v: np.ndarray, k: np.ndarray | float) -> np.ndarray:
-    """Eq. (2) with u^a ≡ 0: ``u = u^o − k q̇`` — the environment's default controller.
-
-    :param u_o: objective controls (..., n) [m/s²]
-    :param v: velocities (..., n) [m/s]
-    :param k: gains k_i [1/s], broadcastable to ``...``
-    """
-    return u_o - np.asarray(k, dtype=float)[..., None] * v

@@ -10,15 +10,23 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from colav_env.config import EnvConfig, make_config
-from colav_env.core import N_AGENTS, BatchedCore
-from colav_env.kernels import INFO_COLUMNS
+from colav_env.core import BatchedCore
+from colav_env.step import BASE_INFO
 
-__all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "SHIELD_INFO_KEYS", "validate_actions"]
+__all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "validate_actions"]
 
-#: info keys of the plain env, present at reset and at every step, each a float
-BASE_INFO_KEYS = INFO_COLUMNS[: INFO_COLUMNS.index("shield_active")]
-#: info keys an :class:`shields.AvoidanceShield` adds
-SHIELD_INFO_KEYS = INFO_COLUMNS[INFO_COLUMNS.index("shield_active") :]
+#: info keys of the plain env, present at reset and at every step, each a float (a
+#: controller adds its own, :attr:`colav_env.controller.Controller.info_keys`)
+BASE_INFO_KEYS = BASE_INFO
+
+
+def __getattr__(name: str):
+    if name == "SHIELD_INFO_KEYS":
+        raise AttributeError(
+            "colav_env.env.SHIELD_INFO_KEYS moved to shields.SHIELD_INFO_KEYS (the shield "
+            "owns its infos; colav_env does not know the shield)"
+        )
+    raise AttributeError(f"module 'colav_env.env' has no attribute {name!r}")
 
 
 def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:
@@ -159,7 +167,7 @@ class ColavParallelEnv(ParallelEnv):
         self.config = make_config(config, **options)
         self.render_mode = render_mode
         self.core = BatchedCore(self.config, n_scenes=1)
-        self.possible_agents = [f"agent_{i}" for i in range(N_AGENTS)]
+        self.possible_agents = [f"agent_{i}" for i in range(self.config.n_agents)]
         self.agents: list[str] = []
         n = self.config.n_dof
         low, high = self.core.obs_bounds()
@@ -167,12 +175,9 @@ class ColavParallelEnv(ParallelEnv):
         self._act_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
         self.action_spaces = {a: self._act_space for a in self.possible_agents}
-        self.state_space = spaces.Box(-np.inf, np.inf, (N_AGENTS * 3 * n,), dtype=np.float32)
-        self.info_keys: tuple[str, ...] = BASE_INFO_KEYS
-        #: (r, r_bar) drawn as Ω and W_i; set by a shield
-        self.render_regions: tuple[float, np.ndarray] | None = None
-        #: the installed shield (set by shields.AvoidanceShield), or None
-        self.shield = None
+        self.state_space = spaces.Box(
+            -np.inf, np.inf, (self.config.n_agents * 3 * n,), dtype=np.float32
+        )
         self._trail: list[np.ndarray] = []
         self._viewer = None
         self._collided = False
@@ -192,6 +197,16 @@ class ColavParallelEnv(ParallelEnv):
     def delta(self) -> tuple[float, float]:
         """Δ_i implied by the sensing models [m]."""
         return self.config.delta
+
+    @property
+    def info_keys(self) -> tuple[str, ...]:
+        """The keys of every agent's info dict: :data:`BASE_INFO_KEYS` and the controller's."""
+        return self.core.info_keys
+
+    @property
+    def render_regions(self) -> tuple[float, tuple[float, ...]] | None:
+        """(r, r̄_i) the renderer draws as Ω and W_i: the controller's, or ``None``."""
+        return self.core.controller.regions
 
     @property
     def time(self) -> float:

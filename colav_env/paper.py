@@ -1,11 +1,14 @@
 """The numbers of the paper's example (Sec. V), written once.
 
-Everything else that means "the paper's value" imports it from here: the env's defaults
+Everything else that means "the paper's value" imports it from here, and the paper's
+objective control as an action, :func:`goal_seeking_action`: the env's defaults
 (:mod:`colav_env.config`), the scripted objective (:func:`train.policies.goal_policy`), the
 Gymnasium partner (:mod:`colav_env.single`) and the reproduction (:mod:`train.reproduce_paper`).
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 #: maximum accelerations μ_i [m/s²] of agents 1 and 2
 MU = (50.0, 60.0)
@@ -37,3 +40,22 @@ START = 8.0
 #: the policy step [s] and the plotted horizon [policy steps] (20 s)
 DT = 0.05
 HORIZON = 400
+
+
+def goal_seeking_action(obs: np.ndarray, *, mu_bar: float, kp: float = KP):
+    """Sec. V's objective ũ = K_p (q^d − q) saturated at μ̄ (erratum fixed: μ̄ ũ/‖ũ‖), as an
+    action of the colav action space.
+
+    With u^o = μ̄ a for ‖a‖ ≤ 1 that is a = (K_p/μ̄)(q^d − q) radially clipped to norm 1.
+    ``train.policies.goal_policy`` is this with each agent's μ̄ read from the observation.
+
+    :param obs: one agent's observation (..., 3n + 3), layout of :class:`ColavParallelEnv`
+    :param mu_bar: μ̄ of the agent it drives [m/s²], a float or broadcastable to ``...``
+    :param kp: K_p [1/s²]
+    :return: action (..., n) float32 with norm ≤ 1
+    """
+    n = (obs.shape[-1] - 3) // 3  # the two-agent layout 3n + 1 + 2
+    gain = (kp / np.asarray(mu_bar, dtype=np.float64))[..., None]  # μ̄ broadcasts over ...
+    a = gain * np.asarray(obs[..., :n], dtype=np.float64)
+    norm = np.linalg.norm(a, axis=-1, keepdims=True)
+    return (a / np.maximum(1.0, norm)).astype(np.float32)

@@ -39,6 +39,11 @@ Worked example of a user model (a worst-case adversary is :class:`TangentAdversa
         def error(self, ctx):
             q = ctx.q_other
             return np.round(q / self.step) * self.step - q
+
+Built-in models, and ``Sum``/``Scaled`` of them, compile into the step kernel
+(:func:`compile_sensing`). A user-defined model's ``error`` runs in Python between the
+compiled pieces of the same substep loop (:meth:`colav_env.core.BatchedCore.step`): slower,
+with the same random stream and the same results to rounding.
 """
 
 from __future__ import annotations
@@ -49,6 +54,18 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+from colav_env import paper
+from colav_env.sensing_terms import (
+    MAX_TERMS,
+    T_BIAS,
+    T_DELAY,
+    T_FAR,
+    T_NOISE,
+    T_TANGENT,
+    adversary_rows,
+    noise_rows,
+)
 
 __all__ = [
     "SensingContext",
@@ -62,6 +79,9 @@ __all__ = [
     "Scaled",
     "paper_sensing",
     "check_model",
+    "NotCompilable",
+    "compile_sensing",
+    "pack_terms",
 ]
 
 
@@ -196,9 +216,7 @@ class UniformNoise:
         return 2 if n == 2 else 2 * ((n + 1) // 2) + 1  # polar in the plane, else Box-Muller
 
     def error(self, ctx: SensingContext) -> np.ndarray:
-        from colav_env.kernels import noise_rows  # the same sampler the compiled core runs
-
-        out = np.empty_like(ctx.q_other, dtype=float)
+        out = np.empty_like(ctx.q_other, dtype=float)  # the compiled core's own sampler
         noise_rows(np.ascontiguousarray(ctx.uniform, dtype=float), out.shape[1], self.rho, out)
         return out
 
@@ -350,10 +368,8 @@ class TangentAdversary:
         return 0
 
     def error(self, ctx: SensingContext) -> np.ndarray:
-        from colav_env.kernels import adversary_rows  # the compiled core's own formula
-
         rel = np.ascontiguousarray(ctx.q_self - ctx.q_other, dtype=float)
-        out = np.empty_like(rel)
+        out = np.empty_like(rel)  # the compiled core's own formula
         adversary_rows(rel, self.radius, self.mode == "far", float(self.side), out)
         return out
 
@@ -365,5 +381,55 @@ def paper_sensing(n: int = 2) -> tuple[object, object]:
     For ``n != 2`` the bias is (−0.2, 0, …, 0).
     """
     xi = np.zeros(n)
-    xi[0] = 0.2
-    return (Delay(0.3), Sum(Delay(0.2), UniformNoise(0.5), Bias(tuple(-xi))))
+    xi[0] = paper.BIAS
+    d1, d2 = paper.DELAY
+    return (Delay(d1), Sum(Delay(d2), UniformNoise(paper.NOISE_RADIUS), Bias(tuple(-xi))))
+
+
+# ---------------------------------------------------------------------- compiled terms
+class NotCompilable(TypeError):
+    """A sensing model the compiled kernels do not know (its ``error`` runs in Python)."""
+
+
+def compile_sensing(model, n: int, h: float, coef: float = 1.0) -> list[tuple]:
+    """Flatten a built-in sensing model into terms ``(type, coef, k, rho, bias, radius,
+    side)``; raises :class:`NotCompilable` for anything else."""
+    if isinstance(model, Exact):
+        return []
+    if isinstance(model, Delay):
+        return [(T_DELAY, coef, model.history_substeps(h), 0.0, None, 0.0, 0)]
+    if isinstance(model, UniformNoise):
+        return [(T_NOISE, coef, 0, model.rho, None, 0.0, 0)]
+    if isinstance(model, Bias):
+        model.n_uniform(n)  # checks the dimension
+        return [(T_BIAS, coef, 0, 0.0, np.asarray(model.offset, float), 0.0, 0)]
+    if isinstance(model, TangentAdversary):
+        kind = T_TANGENT if model.mode == "tangent" else T_FAR
+        return [(kind, coef, 0, 0.0, None, model.radius, model.side)]
+    if isinstance(model, Sum):
+        return [t for m in model.models for t in compile_sensing(m, n, h, coef)]
+    if isinstance(model, Scaled):
+        return compile_sensing(model.model, n, h, coef * model.factor)
+    raise NotCompilable(f"{type(model).__name__} is not a built-in sensing model")
+
+
+def pack_terms(programs: list[list[tuple]], n: int):
+    """Arrays of the two agents' terms: types (2, T) int64 (-1 = none), coef (2, T),
+    kdelay (2, T) int64, fparam (2, T, n + 2) = [rho or radius, side, bias...]."""
+    T = max(1, max(len(p) for p in programs))
+    if T > MAX_TERMS:
+        raise NotCompilable(f"more than {MAX_TERMS} sensing terms")
+    types = np.full((2, T), -1, dtype=np.int64)
+    coef = np.zeros((2, T))
+    kdel = np.zeros((2, T), dtype=np.int64)
+    fpar = np.zeros((2, T, n + 2))
+    for i, prog in enumerate(programs):
+        for j, (kind, c, k, rho, bias, radius, side) in enumerate(prog):
+            types[i, j] = kind
+            coef[i, j] = c
+            kdel[i, j] = k
+            fpar[i, j, 0] = rho if kind == T_NOISE else radius
+            fpar[i, j, 1] = side
+            if bias is not None:
+                fpar[i, j, 2:] = bias
+    return types, coef, kdel, fpar

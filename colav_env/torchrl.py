@@ -1,4 +1,5 @@
-"""TorchRL front: the colav env, plain or shielded, as a TorchRL ``PettingZooWrapper``.
+"""TorchRL front: the colav env as a TorchRL ``PettingZooWrapper`` (the shielded one is
+:func:`shields.torchrl.make_env`).
 
 Needs the ``torchrl`` extra. The wrapper is TorchRL's own; this module only builds it the
 same way everywhere (the training script, the BenchMARL task, the tests) and reads the
@@ -16,13 +17,13 @@ both agents, n = ``n_dof``):
 | ``"state"``                          | (T, 6n)     | the true global state            |
 | ``("next", "done")``                 | (T, 1)      | episode ended (any agent)        |
 
-The info keys come from the env's own ``info_keys`` (the plain env's
-:data:`colav_env.BASE_INFO_KEYS`, plus :data:`colav_env.SHIELD_INFO_KEYS` when shielded):
+The info keys come from the env's own ``info_keys`` (:data:`colav_env.BASE_INFO_KEYS`,
+plus :data:`shields.SHIELD_INFO_KEYS` when shielded; :func:`info_keys`):
 all floats, present at reset and at every step, which is what the wrapper needs to build
 its info specs from the reset infos.
 
->>> from colav_env.torchrl import make_env
->>> env = make_env(shield=True, seed=0)
+>>> from shields.torchrl import make_env
+>>> env = make_env(seed=0)
 >>> td = env.rollout(5)
 >>> td["next", "agent", "info", "shield_active"].shape
 torch.Size([5, 2])
@@ -39,7 +40,6 @@ from tensordict import TensorDictBase
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
 from colav_env import colav_v0
-from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS
 
 __all__ = ["GROUP", "info_keys", "make_env", "env_factory", "rollout_metrics"]
 
@@ -47,37 +47,37 @@ __all__ = ["GROUP", "info_keys", "make_env", "env_factory", "rollout_metrics"]
 GROUP = "agent"
 
 
-def info_keys(shield: bool) -> tuple[str, ...]:
-    """The info keys a rollout of :func:`make_env` carries under ``(GROUP, "info")``."""
-    return BASE_INFO_KEYS + (SHIELD_INFO_KEYS if shield else ())
+def info_keys(env: PettingZooWrapper) -> tuple[str, ...]:
+    """The info keys a rollout of ``env`` (from :func:`make_env`) carries under
+    ``(GROUP, "info")``: the colav env's own and its controller's, in order."""
+    return tuple(env._env.unwrapped.info_keys)
 
 
 def make_env(
     *,
-    shield: bool = True,
+    wrap: Callable[[Any], Any] | None = None,
     seed: int | None = None,
     device: str | torch.device = "cpu",
-    design=None,
-    strict: bool = True,
     **options: Any,
 ) -> PettingZooWrapper:
     """One colav env as a TorchRL env, with the global state (``return_state=True``).
 
-    :param shield: wrap the env in :class:`shields.AvoidanceShield` first
+    :param wrap: applied to the PettingZoo parallel env before TorchRL wraps it (e.g. a
+        shield: :func:`shields.torchrl.make_env` passes ``shields.AvoidanceShield``)
     :param seed: passed to the wrapper, which resets the env with it once at construction
     :param device: TorchRL device of the env's tensors
-    :param design: the shield's :class:`shields.Design` (``None`` solves it for the env)
-    :param strict: the shield's ``strict`` (raise when a hypothesis of Theorem 4.1 fails)
     :param options: :func:`colav_env.colav_v0.parallel_env` keyword arguments
         (``max_cycles``, ``scenario``, ``config``, ...)
     """
+    moved = sorted({"shield", "design", "strict"} & set(options))
+    if moved:
+        raise TypeError(
+            f"colav_env.torchrl.make_env({', '.join(a + '=' for a in moved)}...) moved: the "
+            "shielded TorchRL env is shields.torchrl.make_env(design=None, strict=True, ...)"
+        )
     pz_env = colav_v0.parallel_env(**options)
-    if shield:
-        from shields import AvoidanceShield
-
-        pz_env = AvoidanceShield(pz_env, design, strict=strict)
-    elif design is not None:
-        raise ValueError("a shield design was given with shield=False; drop one of the two")
+    if wrap is not None:
+        pz_env = wrap(pz_env)
     with warnings.catch_warnings():
         # TorchRL warns on every construction that it was tested with pettingzoo 1.24.3;
         # this project tests the integration itself (tests/test_torchrl.py)

@@ -1,9 +1,10 @@
 """A native stable-baselines3 VecEnv over the batched core (parameter sharing).
 
-``n_scenes`` scenes of two agents give ``num_envs = 2 * n_scenes`` slots; slot
-``2*b + i`` is agent ``agent_i`` of scene ``b``. All slots share one policy. Dynamics,
-sensing, rewards, shield and info keys are the PettingZoo env's — the same
-:class:`colav_env.core.BatchedCore` runs both.
+``n_scenes`` scenes of N agents give ``num_envs = N * n_scenes`` slots; slot ``N*b + i`` is
+agent ``agent_i`` of scene ``b``. All slots share one policy. Dynamics, sensing, rewards,
+controller and info keys are the PettingZoo env's — the same
+:class:`colav_env.core.BatchedCore` runs both. The shielded VecEnv is
+:func:`shields.make_vec_env` (this one with the law as its ``controller``).
 
 Seeding: ``seed(s)`` (which ``PPO(seed=s)`` calls) gives scene b the seed ``s + b`` at the
 next ``reset()``, so scene b replays ``colav_v0.parallel_env().reset(seed=s + b)`` exactly.
@@ -22,8 +23,8 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 
 from colav_env.config import EnvConfig, make_config
-from colav_env.core import N_AGENTS, BatchedCore
-from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS
+from colav_env.controller import Controller
+from colav_env.core import BatchedCore
 
 __all__ = ["ColavVecEnv", "make_vec_env", "MarkTruncations", "SlotInfo"]
 
@@ -91,46 +92,32 @@ class SlotInfo(MutableMapping):
 
 
 class ColavVecEnv(VecEnv):
-    """SB3 VecEnv of ``n_scenes`` × 2 agent slots; see the module docstring.
+    """SB3 VecEnv of ``n_scenes`` × N agent slots; see the module docstring.
 
     :param n_scenes: number of scenes B
     :param config: the environment configuration
-    :param shield: ``False``; ``True`` to install the avoidance shield with the design
-        solved from ``config``; or a :class:`shields.Design`
-    :param shielded: with a shield, which agents apply it (default both)
-    :param strict: with a shield, raise (True) or warn when a hypothesis fails
+    :param controller: the per-substep :class:`colav_env.controller.Controller` (``None``:
+        the env's damped objective)
     """
 
     def __init__(
-        self,
-        n_scenes: int,
-        config: EnvConfig,
-        *,
-        shield: Any = False,
-        shielded: tuple[bool, bool] = (True, True),
-        strict: bool = True,
+        self, n_scenes: int, config: EnvConfig, *, controller: Controller | None = None
     ) -> None:
         self.config = config
-        self.core = BatchedCore(config, n_scenes)
+        self.core = BatchedCore(config, n_scenes, controller)
         self.n_scenes = n_scenes
+        self.n_agents = N = config.n_agents
         self.render_mode = None
-        self.design = None
-        self.info_keys: tuple[str, ...] = BASE_INFO_KEYS
-        if shield is not False and shield is not None:
-            from shields.shield import install
-
-            self.design, _ = install(
-                self.core, None if shield is True else shield, strict=strict, shielded=shielded
-            )
-            self.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
+        #: the info keys of every slot: the env's and the controller's
+        self.info_keys: tuple[str, ...] = self.core.info_keys
         low, high = self.core.obs_bounds()
         obs_space = spaces.Box(low, high, dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (config.n_dof,), dtype=np.float32)
-        super().__init__(N_AGENTS * n_scenes, obs_space, act_space)
+        super().__init__(N * n_scenes, obs_space, act_space)
         self._actions: np.ndarray | None = None
-        self._views = [SlotInfo(self, s) for s in range(N_AGENTS * n_scenes)]
+        self._views = [SlotInfo(self, s) for s in range(N * n_scenes)]
         self._frame = _Frame({})
-        self._ep_return = np.zeros((n_scenes, N_AGENTS))
+        self._ep_return = np.zeros((n_scenes, N))
         self._ep_len = np.zeros(n_scenes, dtype=np.int64)
 
     # ------------------------------------------------------------------ seeding
@@ -138,12 +125,12 @@ class ColavVecEnv(VecEnv):
         """Scene b gets ``seed + b`` at the next reset (both its slots report that seed)."""
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
-        self._seeds = [seed + b for b in range(self.n_scenes) for _ in range(N_AGENTS)]
+        self._seeds = [seed + b for b in range(self.n_scenes) for _ in range(self.n_agents)]
         return self._seeds
 
     # ------------------------------------------------------------------ API
     def reset(self) -> np.ndarray:
-        seeds = self._seeds[::N_AGENTS]
+        seeds = self._seeds[:: self.n_agents]
         for b, s in enumerate(seeds):
             if s is not None:
                 self.core.seed_scene(b, s)
@@ -163,11 +150,12 @@ class ColavVecEnv(VecEnv):
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
             slot = int(np.flatnonzero(bad)[0])
+            b, i = divmod(slot, self.n_agents)
             raise ValueError(
-                f"action of slot {slot} (scene {slot // N_AGENTS}, agent_{slot % N_AGENTS}) "
+                f"action of slot {slot} (scene {b}, agent_{i}) "
                 f"must be finite, got {a[slot].tolist()}"
             )
-        self._actions = a.reshape(self.n_scenes, N_AGENTS, n)
+        self._actions = a.reshape(self.n_scenes, self.n_agents, n)
 
     def step_wait(self):
         if self._actions is None:
@@ -177,15 +165,15 @@ class ColavVecEnv(VecEnv):
         obs = out.obs.reshape(self.num_envs, -1)
         rewards = out.reward.reshape(-1).astype(np.float32)
         done_scene = out.terminated | out.truncated
-        dones = np.repeat(done_scene, N_AGENTS)
+        dones = np.repeat(done_scene, self.n_agents)
         infos = self._infos(out.info)
         self._ep_return += out.reward
         self._ep_len += 1
         ended = np.flatnonzero(done_scene)
         if ended.size:
             for b in ended:
-                for i in range(N_AGENTS):
-                    slot = N_AGENTS * b + i
+                for i in range(self.n_agents):
+                    slot = self.n_agents * b + i
                     infos[slot]["terminal_observation"] = obs[slot].copy()
                     infos[slot]["TimeLimit.truncated"] = bool(out.truncated[b])
                     infos[slot]["episode_return"] = float(self._ep_return[b, i])
@@ -195,7 +183,7 @@ class ColavVecEnv(VecEnv):
             self.core.reset_scenes(ended)
             fresh = self.core.observations()
             for b in ended:
-                obs[N_AGENTS * b : N_AGENTS * (b + 1)] = fresh[b]
+                obs[self.n_agents * b : self.n_agents * (b + 1)] = fresh[b]
         return obs, rewards, dones, infos
 
     def _infos(self, info: dict[str, np.ndarray]) -> list[SlotInfo]:
@@ -233,30 +221,27 @@ class ColavVecEnv(VecEnv):
 def make_vec_env(
     n_scenes: int,
     *,
-    shield: Any = False,
     seed: int | None = None,
-    shielded: tuple[bool, bool] = (True, True),
-    strict: bool = True,
     config: EnvConfig | None = None,
+    controller: Controller | None = None,
     **env_kwargs: Any,
 ) -> ColavVecEnv:
-    """A :class:`ColavVecEnv` of ``n_scenes`` scenes (``2 * n_scenes`` slots).
+    """A :class:`ColavVecEnv` of ``n_scenes`` scenes (``N * n_scenes`` slots).
 
     :param n_scenes: number of scenes
-    :param shield: ``False``, ``True`` (design from the env) or a :class:`shields.Design`
     :param seed: if given, the next ``reset()`` seeds scene b with ``seed + b``
-    :param shielded: with a shield, which agents apply it
-    :param strict: with a shield, raise (True) or warn when a hypothesis fails
     :param config: a base :class:`colav_env.EnvConfig`
+    :param controller: the per-substep controller (``None``: the damped objective)
     :param env_kwargs: the same options as ``colav_v0.parallel_env``
     """
-    venv = ColavVecEnv(
-        n_scenes,
-        make_config(config, **env_kwargs),
-        shield=shield,
-        shielded=shielded,
-        strict=strict,
-    )
+    moved = sorted({"shield", "shielded", "strict"} & set(env_kwargs))
+    if moved:
+        raise TypeError(
+            f"colav_env.make_vec_env({', '.join(a + '=' for a in moved)}...) moved: the "
+            "shielded VecEnv is shields.make_vec_env(n_scenes, design=None, shielded=None, "
+            "strict=True, ...)"
+        )
+    venv = ColavVecEnv(n_scenes, make_config(config, **env_kwargs), controller=controller)
     if seed is not None:
         venv.seed(seed)
     return venv

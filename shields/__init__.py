@@ -1,5 +1,7 @@
 """shields: the avoidance law of eqs. (2)–(5), its design solver for (9)–(10), and the
-PettingZoo shield that runs it at every physics substep.
+PettingZoo shield that runs it at every physics substep; the shielded fronts (the SB3
+VecEnv :func:`make_vec_env`, the Gymnasium single-agent env :class:`ColavSingleEnv`, the
+TorchRL env :func:`shields.torchrl.make_env`).
 
 >>> from colav_env import colav_v0
 >>> from shields import AvoidanceShield
@@ -13,12 +15,16 @@ from __future__ import annotations
 from shields import law
 from shields.design import Design, InfeasibleDesignError, design
 from shields.shield import (
+    SHIELD_INFO_KEYS,
     AvoidanceShield,
-    ShieldController,
+    checked_controller,
     design_for,
+    design_of,
     hypothesis_problems,
     install,
+    shield_controller,
 )
+from shields.single import ColavSingleEnv, register_gymnasium
 
 __all__ = [
     "law",
@@ -26,8 +32,30 @@ __all__ = [
     "InfeasibleDesignError",
     "design",
     "design_for",
+    "design_of",
     "AvoidanceShield",
-    "ShieldController",
+    "SHIELD_INFO_KEYS",
+    "checked_controller",
+    "shield_controller",
     "hypothesis_problems",
     "install",
+    "ColavSingleEnv",
+    "register_gymnasium",
+    "make_vec_env",
 ]
+
+
+def __getattr__(name: str):
+    if name == "make_vec_env":  # needs stable-baselines3 (and torch): imported when asked for
+        from shields.vec_env import make_vec_env
+
+        return make_vec_env
+    if name == "ShieldController":
+        raise AttributeError(
+            "shields.ShieldController is gone: the law runs as an env controller, "
+            "shields.shield_controller(config, design, shielded) (colav_env.controller)"
+        )
+    raise AttributeError(f"module 'shields' has no attribute {name!r}")
+
+
+register_gymnasium()

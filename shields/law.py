@@ -1,4 +1,5 @@
-"""The paper's avoidance law, eqs. (2)-(5), as pure vectorized numpy functions.
+"""The paper's avoidance law, eqs. (2)-(5): its compiled form, run by the env at every
+substep (:func:`avoidance_controller`), and array functions over any batch shape.
 
 Agent *i* measures agent *j* at ``q̂_j = q_j + d_i`` and applies (eq. 2)::
 
@@ -35,10 +36,15 @@ Conventions shared by every function:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from colav_env._jit import jit
+from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, control_function
 from colav_env.dynamics import action_to_objective  # noqa: F401  (re-exported: one map)
+from colav_env.numerics import norm_plain
 
 __all__ = [
     "gamma",
@@ -50,6 +56,17 @@ __all__ = [
     "combined_control",
     "saturate",
     "action_to_objective",
+    "avoidance_controller",
+    "law_rows",
+    "CONTROLLER_INFO",
+    "CONTROLLER_REDUCE",
+    "P_SHIELDED",
+    "P_MU_BAR",
+    "P_R",
+    "P_H",
+    "P_RDET",
+    "P_KA",
+    "P_K",
 ]
 
 Array = NDArray[np.floating]
@@ -217,8 +234,6 @@ def avoidance_control(
     :param R: detection radius R_i [m], broadcastable to ``...``.
     :return: u_i^a [m/s²], shape ``(..., n)``.
     """
-    from colav_env.kernels import law_rows  # one implementation: the compiled core's
-
     q = np.asarray(q_hat_rel, dtype=float)
     batch, n = q.shape[:-1], q.shape[-1]
     params = [np.asarray(x, dtype=float) for x in (mu_bar, r, h, R)]
@@ -286,3 +301,79 @@ def saturate(u: ArrayLike, bound: ArrayLike) -> Array:
     over = norm > bound  # implies norm > 0
     scale = np.where(over, bound / np.where(over, norm, 1.0), 1.0)
     return scale[..., np.newaxis] * u
+
+
+# ---------------------------------------------------------------------- the compiled law
+@control_function
+def _law(x, n, mu_bar, r, h, R, ka, out):
+    """u^a of eq. (5) into out (n,); returns ‖u^a‖/μ̄ (the arithmetic of the functions
+    above: scaled norm, the s = 0 convention, the clip of s to [h, R])."""
+    m = 0.0
+    for k in range(n):
+        m = max(m, abs(x[k]))
+    msafe = m if m > 0 else 1.0
+    t = 0.0
+    for k in range(n):
+        y = x[k] / msafe
+        t += y * y
+    t = math.sqrt(t)
+    s = m * t
+    if s < h:
+        if t > 0:
+            for k in range(n):
+                out[k] = mu_bar * ((x[k] / msafe) / t)
+        else:
+            for k in range(n):
+                out[k] = mu_bar if k == 0 else 0.0
+        return 1.0
+    sc = min(max(s, h), R)
+    s2c = sc * sc
+    den = s2c - r * r
+    gain = ka * (R * R - s2c) / den**3
+    for k in range(n):
+        out[k] = gain * x[k]
+    return min(norm_plain(out, n) / mu_bar, 1.0)
+
+
+@jit
+def law_rows(x, mu_bar, r, h, R, ka, out):
+    """u^a of eq. (5) (the compiled law) for each row of x (M, n); parameters (M,)."""
+    n = x.shape[1]
+    for m in range(x.shape[0]):
+        _law(x[m], n, mu_bar[m], r[m], h[m], R[m], ka[m], out[m])
+
+
+#: columns of an agent's parameter row (:func:`avoidance_controller`'s ``par``)
+P_SHIELDED, P_MU_BAR, P_R, P_H, P_RDET, P_KA, P_K = range(7)
+#: the infos the law reports, and how each is reduced over a step's substeps: the fraction
+#: of substeps with u^a ≠ 0, the largest ‖u^a‖/μ̄_i, and whether the perceived distance was
+#: inside h_i at any substep
+CONTROLLER_INFO = ("shield_active", "avoidance", "in_conflict")
+CONTROLLER_REDUCE = (REDUCE_MEAN, REDUCE_MAX, REDUCE_MAX)
+
+
+@control_function
+def avoidance_controller(x, det, uo, v, par, u, sv):
+    """Eq. (2) with u^a of eq. (5), for the env's controller interface
+    (:mod:`colav_env.controller`): ``u = (1 − ‖u^a‖/μ̄) u^o + u^a − k q̇`` on the measured
+    relative position x[0] = q_i − q̂_j while j is detected; u^a ≡ 0 for an agent with
+    ``par[P_SHIELDED] = 0`` (a non-cooperative partner, Remark 4.2). ``sv`` gets
+    :data:`CONTROLLER_INFO`."""
+    n = uo.shape[0]
+    frac = 0.0
+    conflict = 0.0
+    if par[P_SHIELDED] != 0.0 and det[0] > 0.0:
+        h = par[P_H]
+        frac = _law(x[0], n, par[P_MU_BAR], par[P_R], h, par[P_RDET], par[P_KA], u)  # u = u^a
+        if norm_plain(x[0], n) < h:
+            conflict = 1.0
+    else:
+        for k in range(n):
+            u[k] = 0.0
+    factor = max(1.0 - frac, 0.0)
+    kg = par[P_K]
+    for k in range(n):
+        u[k] = factor * uo[k] + u[k] - kg * v[k]
+    sv[0] = 1.0 if frac > 0 else 0.0
+    sv[1] = min(frac, 1.0)
+    sv[2] = conflict

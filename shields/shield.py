@@ -5,21 +5,39 @@ from __future__ import annotations
 import functools
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from pettingzoo.utils.env import AECEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from colav_env.config import EnvConfig
+from colav_env.controller import Controller, damped_controller
 from colav_env.core import BatchedCore
-from colav_env.env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, ColavParallelEnv
+from colav_env.env import ColavParallelEnv
 from shields.design import Design, InfeasibleDesignError, design
-from shields.law import avoidance_control, check_law_parameters, combined_control, k_a
+from shields.law import (
+    CONTROLLER_INFO,
+    CONTROLLER_REDUCE,
+    P_H,
+    P_K,
+    P_KA,
+    P_MU_BAR,
+    P_R,
+    P_RDET,
+    P_SHIELDED,
+    avoidance_controller,
+    check_law_parameters,
+    k_a,
+)
 
 __all__ = [
     "AvoidanceShield",
-    "ShieldController",
+    "SHIELD_INFO_KEYS",
+    "shield_controller",
+    "shielded_flags",
     "design_for",
+    "design_of",
     "install",
     "hypothesis_problems",
     "DEFAULT_SPEED_MARGIN",
@@ -29,56 +47,63 @@ __all__ = [
 #: agent still moves away from the other at more than this when their distance first reaches
 #: r + ε, so the certificate does not rest on a zero slack that rounding could break.
 DEFAULT_SPEED_MARGIN = 0.01
+#: the info keys a shield adds to the env's (:data:`colav_env.BASE_INFO_KEYS`)
+SHIELD_INFO_KEYS = CONTROLLER_INFO
 
 
-class ShieldController:
-    """Eq. (2) with the avoidance of eq. (5), for the core's per-substep controller hook.
+def shielded_flags(config: EnvConfig, shielded: Sequence[str] | None) -> tuple[bool, ...]:
+    """Which agents apply the law, from the agent names in ``shielded`` (``None``: all) —
+    the one spelling of "which agents are shielded" across colav's fronts."""
+    names = [f"agent_{i}" for i in range(config.n_agents)]
+    if shielded is None:
+        return tuple(True for _ in names)
+    if isinstance(shielded, str) or not all(isinstance(a, str) for a in shielded):
+        raise TypeError(
+            f"shielded must be a sequence of agent names like {names}, got {shielded!r}"
+        )
+    unknown = sorted(set(shielded) - set(names))
+    if unknown:
+        raise ValueError(f"unknown agents {unknown} in shielded; the env has {names}")
+    return tuple(a in shielded for a in names)
 
-    All per-agent parameters have shape (N,); arrays passed at call time are (B, N, n) and
-    ``detected`` (B, N). An agent not in ``shielded`` gets u^a ≡ 0 (the plain damped
-    objective), for evaluating a non-cooperative partner (Remark 4.2).
 
-    :param mu_bar: μ̄_i [m/s²]
-    :param k: k_i [1/s]
-    :param r: avoidance radius r [m]
-    :param h: full-avoidance radii h_i = r̄_i + Δ_i [m]
-    :param R: detection radii R_i [m]
-    :param shielded: (N,) bool, which agents apply the avoidance
-    """
+def shield_controller(config: EnvConfig, design: Design, shielded: Sequence[bool]) -> Controller:
+    """The law of eqs. (2)–(5) with ``design``'s r and h_i as an env controller
+    (:func:`shields.law.avoidance_controller`): per agent [shielded, μ̄_i, r, h_i, R_i, K^a_i,
+    k_i]. It sets the ``cost`` radius to r, the start clearance to max r̄_i and the regions
+    drawn to (r, r̄_i)."""
+    agents = config.agents
+    mu_bar = np.array([a.mu_bar for a in agents])
+    R = np.array([a.R for a in agents])
+    h = np.array(design.h, dtype=float)
+    check_law_parameters(mu_bar=mu_bar, r=design.r, h=h, R=R)
+    par = np.zeros((len(agents), 7))
+    par[:, P_SHIELDED] = np.asarray(shielded, dtype=float)
+    par[:, P_MU_BAR] = mu_bar
+    par[:, P_R] = design.r
+    par[:, P_H] = h
+    par[:, P_RDET] = R
+    par[:, P_KA] = k_a(mu_bar, design.r, h, R)
+    par[:, P_K] = [a.k for a in agents]
+    return Controller(
+        avoidance_controller,
+        par,
+        info_keys=CONTROLLER_INFO,
+        reduce=CONTROLLER_REDUCE,
+        cost_radius=float(design.r),
+        start_clearance=float(max(design.r_bar)),
+        regions=(float(design.r), tuple(float(x) for x in design.r_bar)),
+        name="avoidance law (eqs. 2-5)",
+        owner=design,
+    )
 
-    def __init__(self, *, mu_bar, k, r, h, R, shielded=(True, True)) -> None:
-        self.mu_bar = np.asarray(mu_bar, dtype=float)
-        self.k = np.asarray(k, dtype=float)
-        self.r = float(r)
-        self.h = np.asarray(h, dtype=float)
-        self.R = np.asarray(R, dtype=float)
-        self.shielded = np.asarray(shielded, dtype=bool)
-        self._kernel_for = None
-        self._kernel = None
-        check_law_parameters(mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
 
-    def kernel_params(self, core):
-        """The compiled kernel's view of this controller: (mode, shielded, r, h, K^a), or
-        ``None`` if it was built for other μ̄, k or R than ``core``'s (the NumPy path then
-        runs it as given). Computed once per core."""
-        if self._kernel_for is not core:
-            same = (np.array_equal(self.mu_bar, core.mu_bar) and np.array_equal(self.k, core.k)
-                    and np.array_equal(self.R, core.R))  # fmt: skip
-            ka = np.asarray(k_a(self.mu_bar, self.r, self.h, self.R), dtype=float)
-            self._kernel = (1, self.shielded.copy(), self.r, self.h.copy(), ka) if same else None
-            self._kernel_for = core
-        return self._kernel
-
-    def __call__(self, u_o, q, v, q_hat_rel, detected):
-        u_a = avoidance_control(q_hat_rel, mu_bar=self.mu_bar, r=self.r, h=self.h, R=self.R)
-        on = detected & self.shielded
-        u_a = np.where(on[..., None], u_a, 0.0)
-        u = combined_control(u_o, u_a, v, mu_bar=self.mu_bar, k=self.k)
-        # ‖μ̄ q/‖q‖‖ can be μ̄(1 + 1 ulp); combined_control already rejects anything larger,
-        # so the clip removes only rounding and keeps the info in [0, 1] as documented
-        frac = np.minimum(np.linalg.norm(u_a, axis=-1) / self.mu_bar, 1.0)
-        conflict = on & (np.linalg.norm(q_hat_rel, axis=-1) < self.h)
-        return u, frac, conflict
+def design_of(env_or_core) -> Design | None:
+    """The :class:`shields.Design` a colav env, VecEnv or core runs (its controller's), or
+    ``None`` when it runs no shield."""
+    core = getattr(getattr(env_or_core, "unwrapped", env_or_core), "core", env_or_core)
+    owner = core.controller.owner
+    return owner if isinstance(owner, Design) else None
 
 
 def design_for(env_or_config, **kwargs) -> Design:
@@ -119,7 +144,9 @@ def _config_of(env_or_config) -> EnvConfig:
     return cfg
 
 
-def hypothesis_problems(config: EnvConfig, d: Design, shielded=(True, True)) -> list[str]:
+def hypothesis_problems(
+    config: EnvConfig, d: Design, shielded: Sequence[str] | None = None
+) -> list[str]:
     """The hypotheses of Theorem 4.1 that an env with ``config`` and design ``d`` violates.
 
     Checked: Δ_i(env) ≤ Δ_i(design); μ_i, η_i of the design are the env's;
@@ -162,9 +189,37 @@ def hypothesis_problems(config: EnvConfig, d: Design, shielded=(True, True)) -> 
             )
     if config.r_star > d.r:
         out.append(f"design r = {d.r:.4g} m is below the env's r_star = {config.r_star:.4g} m")
-    if not all(shielded):
-        out.append("only one agent is shielded; the theorem needs both (Remark 4.2)")
+    if not all(shielded_flags(config, shielded)):
+        out.append("not every agent is shielded; the theorem needs both (Remark 4.2)")
     return out
+
+
+def checked_controller(
+    config: EnvConfig,
+    design: Design | None = None,
+    *,
+    strict: bool = True,
+    shielded: Sequence[str] | None = None,
+    stacklevel: int = 2,
+) -> tuple[Design, Controller]:
+    """The design (``None``: :func:`design_for`) and its :func:`shield_controller` for an
+    env with ``config``, after checking the hypotheses of Theorem 4.1: a failed one raises
+    :class:`shields.InfeasibleDesignError` if ``strict``, else warns. Every shielded front
+    builds its controller here."""
+    d = design_for(config) if design is None else design
+    for problem in hypothesis_problems(config, d, shielded):
+        if strict:
+            raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
+        warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=stacklevel + 1)
+    R = [a.R for a in config.agents]
+    h_over_R = [i for i in range(len(d.h)) if not d.h[i] < R[i]]
+    if h_over_R:  # eq. (5) itself is undefined then (R² − h² ≤ 0): no law to run, strict or not
+        i = h_over_R[0]
+        raise InfeasibleDesignError(
+            f"agent_{i}: the law needs h_{i} = r_bar_{i} + Delta_{i} = {d.h[i]:.4g} m < "
+            f"R_{i} = {R[i]:.4g} m (eq. 5); enlarge R or redesign"
+        )
+    return d, shield_controller(config, d, shielded_flags(config, shielded))
 
 
 def install(
@@ -172,34 +227,19 @@ def install(
     design: Design | None = None,
     *,
     strict: bool = True,
-    shielded: Sequence[bool] = (True, True),
+    shielded: Sequence[str] | None = None,
     stacklevel: int = 2,
-) -> tuple[Design, ShieldController]:
-    """Install the law as ``core``'s per-substep controller; every front shares this.
+) -> tuple[Design, Controller]:
+    """Run the law as ``core``'s per-substep controller (``core.use_controller``), checked
+    by :func:`checked_controller`. The core's ``cost`` radius becomes the design's r and its
+    start clearance max r̄_i (random starts redrawn outside W_i ∪ Ω, fixed ones raise).
 
-    Sets the core's avoidance radius r (for the ``cost`` signal) to the design's and its
-    start clearance to max r̄_i (random starts redrawn outside W_i ∪ Ω, fixed ones raise).
-
-    :return: the design used and the installed controller
+    :return: the design used and the controller
     """
-    d = design_for(core.config) if design is None else design
-    for problem in hypothesis_problems(core.config, d, shielded):
-        if strict:
-            raise InfeasibleDesignError(problem + " (strict=False to run anyway)")
-        warnings.warn(f"Theorem 4.1 does not apply: {problem}", stacklevel=stacklevel + 1)
-    h_over_R = [i for i in range(len(d.h)) if not d.h[i] < core.R[i]]
-    if h_over_R:  # eq. (5) itself is undefined then (R² − h² ≤ 0): no law to run, strict or not
-        i = h_over_R[0]
-        raise InfeasibleDesignError(
-            f"agent_{i}: the law needs h_{i} = r_bar_{i} + Delta_{i} = {d.h[i]:.4g} m < "
-            f"R_{i} = {core.R[i]:.4g} m (eq. 5); enlarge R or redesign"
-        )
-    controller = ShieldController(
-        mu_bar=core.mu_bar, k=core.k, r=d.r, h=np.array(d.h), R=core.R, shielded=shielded
+    d, controller = checked_controller(
+        core.config, design, strict=strict, shielded=shielded, stacklevel=stacklevel + 1
     )
-    core.set_controller(controller)
-    core.r = d.r
-    core.hypothesis_radius = float(max(d.r_bar))
+    core.use_controller(controller)
     return d, controller
 
 
@@ -223,7 +263,7 @@ class AvoidanceShield(BaseParallelWrapper):
     :param env: a colav parallel env (possibly wrapped)
     :param design: the :class:`shields.Design`; ``None`` solves it with :func:`design_for`
     :param strict: raise (True) or warn (False) when a hypothesis fails
-    :param agents: the agents that apply the law (default: both)
+    :param shielded: the names of the agents that apply the law (default: all)
     """
 
     def __init__(
@@ -232,8 +272,13 @@ class AvoidanceShield(BaseParallelWrapper):
         design: Design | None = None,
         *,
         strict: bool = True,
-        agents: Sequence[str] | None = None,
+        shielded: Sequence[str] | None = None,
+        **renamed: Any,
     ) -> None:
+        if "agents" in renamed:
+            raise TypeError("AvoidanceShield(agents=...) is now AvoidanceShield(shielded=...)")
+        if renamed:
+            raise TypeError(f"AvoidanceShield got unexpected keyword(s) {sorted(renamed)}")
         if isinstance(env, AECEnv):
             raise TypeError(
                 f"AvoidanceShield wraps a colav *parallel* env (colav_v0.parallel_env()), got "
@@ -244,21 +289,16 @@ class AvoidanceShield(BaseParallelWrapper):
             raise TypeError(f"AvoidanceShield wraps a colav parallel env, got {env!r}")
         super().__init__(env)
         base = env.unwrapped
-        if getattr(base, "shield", None) is not None:
-            raise ValueError("this env already has an AvoidanceShield installed")
-        agents = list(base.possible_agents if agents is None else agents)
-        unknown = set(agents) - set(base.possible_agents)
-        if unknown:
-            raise ValueError(f"unknown agents {sorted(unknown)}; have {base.possible_agents}")
-        shielded = tuple(a in agents for a in base.possible_agents)
-        self.shielded_agents = tuple(agents)
+        installed = base.core.controller
+        if installed.name != damped_controller(base.core.k).name:
+            raise ValueError(f"this env already runs the controller {installed.name!r}")
+        flags = shielded_flags(base.config, shielded)
+        named = zip(base.possible_agents, flags, strict=True)
+        self.shielded_agents = tuple(a for a, f in named if f)
         self.strict = strict
         self.design, self.controller = install(
             base.core, design, strict=strict, shielded=shielded, stacklevel=3
         )
-        base.info_keys = BASE_INFO_KEYS + SHIELD_INFO_KEYS
-        base.render_regions = (self.design.r, np.array(self.design.r_bar))
-        base.shield = self
 
     def render(self, mode: str | None = None):
         """The wrapped env's frame (``mode`` as in :meth:`ColavParallelEnv.render`)."""

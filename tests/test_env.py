@@ -7,8 +7,8 @@ import pytest
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test
 
 from colav_env import BASE_INFO_KEYS, colav_v0
-from colav_env.core import DampedController
 from colav_env.sensing import Exact
+from tests.controllers import StepMax, constant_controller
 
 
 def random_rollout(env, seed: int, steps: int, action_seed: int = 123):
@@ -159,26 +159,13 @@ def test_success_terminates_both():
 
 
 # ---------------------------------------------------------------- dynamics
-class ConstantControl:
-    """Controller applying a fixed u, recording every substep's (q, v)."""
-
-    def __init__(self, u):
-        self.u = np.asarray(u, float)
-        self.seen = []
-
-    def __call__(self, u_o, q, v, q_hat_rel, detected):
-        self.seen.append((q.copy(), v.copy()))
-        z = np.zeros(detected.shape)
-        return np.broadcast_to(self.u, q.shape).copy(), z, z.astype(bool)
-
-
 def test_zoh_integration_is_exact_for_constant_control():
     env = colav_v0.parallel_env(sensing=(Exact(), Exact()))
     q0 = np.array([[-9.0, 1.0], [9.0, -2.0]])
     v0 = np.array([[1.0, 0.5], [-2.0, 0.0]])
     env.reset(options={"q": q0, "v": v0})
     u = np.array([[0.3, -0.2], [0.1, 0.4]])
-    env.core.set_controller(ConstantControl(u))
+    env.core.use_controller(constant_controller(u))
     steps = 20
     for _ in range(steps):
         env.step({a: np.zeros(2) for a in env.agents})
@@ -207,29 +194,10 @@ def test_default_controller_matches_discrete_closed_form():
     np.testing.assert_allclose(env.core.v[0], u_o / k * (1 - np.exp(-k * m * h)), atol=0.05)
 
 
-class Recorder:
-    """Wraps a controller and records every substep's speed and sensing error norms."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.max_speed = np.zeros(2)
-        self.max_err = np.zeros(2)
-
-    def __call__(self, u_o, q, v, q_hat_rel, detected):
-        self.max_speed = np.maximum(self.max_speed, np.linalg.norm(v, axis=-1).max(axis=0))
-        # q_hat_rel[:, i] = q_i - (q_j + d_i)  =>  d_i = q_i - q_j - q_hat_rel_i
-        d0 = q[:, 0] - q[:, 1] - q_hat_rel[:, 0]
-        d1 = q[:, 1] - q[:, 0] - q_hat_rel[:, 1]
-        err = np.stack([np.linalg.norm(d0, axis=-1), np.linalg.norm(d1, axis=-1)], axis=1)
-        self.max_err = np.maximum(self.max_err, err.max(axis=0))
-        return self.inner(u_o, q, v, q_hat_rel, detected)
-
-
 @pytest.mark.parametrize("policy", ["random", "bang"])
 def test_lemma_3_1_speed_bound_under_any_admissible_objective(policy):
     env = colav_v0.parallel_env(max_cycles=150)
-    rec = Recorder(DampedController(env.core.k))
-    env.core.set_controller(rec)
+    rec = StepMax(env.core)  # the kernel's own per-substep maxima
     rng = np.random.default_rng(5)
     for seed in range(6):
         env.reset(seed=seed)
@@ -240,6 +208,7 @@ def test_lemma_3_1_speed_bound_under_any_admissible_objective(policy):
                 sign = 1.0 if (env.core.t[0] // 10) % 2 == 0 else -1.0
                 acts = {a: sign * np.array([3.0, 3.0]) for a in env.agents}
             env.step(acts)
+            rec.after_step()
     eta = env.core.eta
     assert (rec.max_speed <= eta * (1 + 1e-12)).all(), (rec.max_speed, eta)
     if policy == "bang":

@@ -8,6 +8,7 @@ import pytest
 
 from colav_env import colav_v0, make_config
 from shields import AvoidanceShield
+from tests.controllers import nan_controller
 from tests.models import ConstantError
 
 
@@ -32,11 +33,7 @@ def test_a_non_finite_state_raises_instead_of_running_blind():
     env = colav_v0.parallel_env()
     env.reset(seed=0)
 
-    def broken(u_o, q, v, q_hat_rel, detected):
-        z = np.zeros(detected.shape)
-        return np.full_like(u_o, np.nan), z, z.astype(bool)
-
-    env.core.set_controller(broken)
+    env.core.use_controller(nan_controller())
     with pytest.raises(FloatingPointError, match=r"scene\(s\) \[0\] is not finite"):
         env.step(_zero(env))
 

@@ -1,14 +1,19 @@
-"""The compiled core against the NumPy path: same random stream, same trajectories."""
+"""The compiled measurement against the Python sensing path (the built-in models' NumPy
+``error`` between the same compiled pieces): same random stream, same trajectories; and the
+kernels' cache and controller binding."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
 
-from colav_env import colav_v0, make_vec_env
+from colav_env import colav_v0
 from colav_env import sensing as S
-from colav_env.kernels import NotCompilable, compile_sensing, draw_uniforms, seed_states
-from shields import AvoidanceShield
+from colav_env.rng import draw_uniforms, seed_states
+from colav_env.sensing import NotCompilable, compile_sensing
+from shields import AvoidanceShield, make_vec_env
 from train.policies import aggressive_policy
 
 SENSING = {
@@ -46,17 +51,16 @@ def trace(shield: bool, use_kernels: bool, sensing, n_dof: int = 2, steps: int =
 @pytest.mark.parametrize("name", list(SENSING))
 @pytest.mark.parametrize("shield", [False, True])
 def test_compiled_core_matches_the_numpy_path(name, shield):
-    """Stated tolerance 1e-9: both paths draw the same uniforms and call the same compiled
-    noise and adversary samplers, but the NumPy path runs the sensing models and the
-    controller through their Python protocols, which round in another order (``Scaled``
-    multiplies the sum of its terms there, each term in the compiled core), so results may
-    differ in the last bits; the unshielded exact case has identical arithmetic and must be
-    bit-identical."""
+    """Stated tolerance 1e-9: both paths draw the same uniforms, call the same compiled
+    noise and adversary samplers and run the same compiled controller, but the Python path
+    adds the sensing terms in another order (``Scaled`` multiplies the sum of its terms
+    there, each term in the compiled core), so results may differ in the last bits; the
+    exact sensing has identical arithmetic and must be bit-identical."""
     fast = trace(shield, True, SENSING[name])
     slow = trace(shield, False, SENSING[name])
     assert fast.shape == slow.shape
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
-    if name == "exact" and not shield:
+    if name == "exact":
         assert fast.tobytes() == slow.tobytes()
 
 
@@ -104,30 +108,69 @@ def test_streams_are_per_scene_and_reproducible():
 
 
 def test_large_batches_run_parallel_and_equal_small_ones():
-    # scene 70 of a 100-scene VecEnv (parallel kernel) equals a 1-scene core seeded alike
-    big = make_vec_env(100, shield=True, seed=0)
-    one = make_vec_env(1, shield=True, seed=70)
+    # scene 70 of a 100-scene VecEnv (parallel kernel) equals a 1-scene core seeded alike:
+    # observations, rewards, dones and every info (numba's parallel loop once lost writes
+    # that the observations did not show)
+    big = make_vec_env(100, seed=0, max_cycles=50)
+    one = make_vec_env(1, seed=70, max_cycles=50)
+    assert big.core.B >= 64 > one.core.B  # the parallel and the serial kernel
     big.reset()
     one.reset()
     rng = np.random.default_rng(0)
-    for _ in range(60):
+    ended = 0
+    for _ in range(120):
         a = rng.uniform(-1, 1, (200, 2)).astype(np.float32)
-        ob, *_ = big.step(a)
-        o1, *_ = one.step(a[140:142])
+        ob, rb, db, ib = big.step(a)
+        o1, r1, d1, i1 = one.step(a[140:142])
         assert ob[140:142].tobytes() == o1.tobytes()
+        assert rb[140:142].tobytes() == r1.tobytes() and (db[140:142] == d1).all()
+        for slot in range(2):
+            assert {k: ib[140 + slot][k] for k in big.info_keys} == {
+                k: i1[slot][k] for k in one.info_keys
+            }
+        ended += int(d1[0])
+    assert ended >= 1  # an episode ended (and auto-reset) within the comparison
 
 
 def test_every_cached_kernel_has_its_own_cache_entry():
-    """numba keys its on-disk cache by the Python function: two dispatchers of one function
-    (the serial and the parallel step) would share an entry and whichever compiled first
-    would serve both (a small-batch run then slowed every later 4096-scene step 7x)."""
+    """numba keys its on-disk cache by the Python function's qualified name: two dispatchers
+    of one function (the serial and the parallel step, or one loop bound to two
+    controllers) would share an entry and whichever compiled first would serve both (a
+    small-batch run then slowed every later 4096-scene step 7x). Checked on the kernels'
+    own metadata, for every module of compiled code and both built-in controllers."""
     from numba.core.registry import CPUDispatcher
 
-    from colav_env import kernels as K
+    from colav_env import _jit, hold, numerics, rng, scenarios, sensing_terms, step
+    from colav_env.controller import damped
+    from shields.law import avoidance_controller
 
-    dispatchers = [d for d in vars(K).values() if isinstance(d, CPUDispatcher) and d._cache]
+    bound = [step.kernels_for(c) for c in (damped, avoidance_controller)]
+    found = {
+        id(d): d
+        for m in (hold, numerics, rng, scenarios, sensing_terms, step)
+        for d in vars(m).values()  # (a module's imports repeat another's: one per object)
+        if isinstance(d, CPUDispatcher) and d._cache
+    }
+    dispatchers = list(found.values()) + [
+        d for k in bound for d in (k.serial, k.parallel, k.control_rows)
+    ]
     paths = [d._cache._cache_file._index_path for d in dispatchers]
-    assert K.step_kernel_serial in dispatchers and K.step_kernel_parallel in dispatchers
     assert len(set(paths)) == len(paths), sorted(paths)
-    assert K.step_kernel_parallel.targetoptions.get("parallel") is True
-    assert not K.step_kernel_serial.targetoptions.get("parallel")
+    for k in bound:
+        assert k.parallel.targetoptions.get("parallel") is True
+        assert not k.serial.targetoptions.get("parallel")
+    assert bound[0].tag != bound[1].tag
+    # an edit to any kernel source renames every cache entry (numba checks only the file
+    # of the function itself): the names carry the digest of all of them
+    assert all(_jit.SOURCE_DIGEST in os.path.basename(p) for p in paths), sorted(paths)
+
+
+def test_a_controller_must_be_compiled():
+    from colav_env.controller import Controller
+
+    with pytest.raises(TypeError, match="numba.njit"):
+        Controller(lambda *a: None, np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="one entry per info key"):
+        from colav_env.controller import damped
+
+        Controller(damped, np.zeros((2, 1)), info_keys=("x",))

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from colav_env import colav_v0, make_config
-from colav_env import kernels as K
 from colav_env.core import BatchedCore
+from colav_env.hold import hold_min_rows
 from colav_env.sensing import TangentAdversary, UniformNoise, paper_sensing
 from shields import AvoidanceShield, InfeasibleDesignError, design, design_for, install
 from shields.design import condition_10_slack
@@ -21,6 +21,7 @@ from shields.design.sampled import (
     certified_slack,
     minimal_window,
 )
+from shields.law import avoidance_controller
 from tests.models import ConstantError
 from train.policies import aggressive_policy, goal_policy
 
@@ -216,7 +217,7 @@ def test_hold_min_matches_dense_evaluation_including_interior_minima():
         a = RNG.normal(size=2) * RNG.uniform(0, 120)
         h = RNG.uniform(1e-3, 0.2)
         out = np.empty(1)
-        K.hold_min_rows(p[None], w[None], a[None], h, out)
+        hold_min_rows(p[None], w[None], a[None], h, out)
         ends = min(np.linalg.norm(p), np.linalg.norm(p + w * h + 0.5 * a * h * h))
         dense = _dense_min(p, w, a, h)
         assert min(out[0], ends) == pytest.approx(dense, abs=1e-6)
@@ -303,7 +304,9 @@ def _run_compiled(sensing, substeps: int, policy, *, scenes=256, steps=200, seed
     config = make_config(sensing=sensing, substeps=substeps, max_cycles=80)
     core = BatchedCore(config, n_scenes=scenes)
     d, _ = install(core)  # strict: raises if the design does not cover this hold
-    assert core._terms is not None and core._controller_params() is not None  # the kernel
+    # the fused compiled step with the law inlined (not the Python-sensing path)
+    assert core._terms is not None and core.use_kernels
+    assert core.controller.control is avoidance_controller
     core.seed([seed + b for b in range(scenes)])
     core.reset_scenes(range(scenes))
     mins = []

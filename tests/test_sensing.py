@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from colav_env import colav_v0
-from colav_env.core import BatchedCore, DampedController
+from colav_env.core import BatchedCore
 from colav_env.sensing import (
     Bias,
     Delay,
@@ -18,7 +18,7 @@ from colav_env.sensing import (
     UniformNoise,
     paper_sensing,
 )
-from tests.test_env import Recorder
+from tests.controllers import StepMax
 
 
 def test_paper_delta_is_1_5_for_both_agents():
@@ -38,8 +38,7 @@ def test_paper_delta_is_1_5_for_both_agents():
 def test_error_bound_holds_at_every_substep_over_long_random_runs(sensing):
     kw = {} if sensing is None else {"sensing": sensing}
     env = colav_v0.parallel_env(max_cycles=200, **kw)
-    rec = Recorder(DampedController(env.core.k))
-    env.core.set_controller(rec)
+    rec = StepMax(env.core)  # the kernel's own per-substep maxima
     rng = np.random.default_rng(0)
     steps = 0
     for seed in range(10):
@@ -48,11 +47,12 @@ def test_error_bound_holds_at_every_substep_over_long_random_runs(sensing):
             # bang-bang actions keep the agents near their speed bound: the delay's worst case
             acts = {a: rng.choice([-1.0, 1.0], 2) * 2 for a in env.agents}
             env.step(acts)
+            rec.after_step()
             steps += 1
     delta = np.array(env.delta)
     assert steps > 500
-    assert (rec.max_err <= delta * (1 + 1e-9)).all(), (rec.max_err, delta)
-    assert (rec.max_err >= 0.5 * delta).all()  # the error really is of the bound's size
+    assert (rec.max_error <= delta * (1 + 1e-9)).all(), (rec.max_error, delta)
+    assert (rec.max_error >= 0.5 * delta).all()  # the error really is of the bound's size
 
 
 def test_delay_is_an_exact_past_sample():

@@ -6,14 +6,15 @@ violate what the shielded run guarantees (otherwise the run proves nothing); Lem
 ‖u_i‖ ≤ μ_i at every substep; runs outside the hypotheses (recorded, not asserted); the
 shield's API (design, strict checks, infos, reset hypotheses, "on/off differ only by u^a").
 
-Every substep is checked by :class:`SubstepRecorder`, a wrapper around the controller the
-shield installs in the core: it sees the state at the start of each substep, and the core's
-``min_dist`` (updated after each substep) covers the state at its end.
+Every substep is checked by :class:`SubstepRecorder`, which reads the kernel's own
+per-substep maxima (``core.diagnostics``) and the exact minimum distance over every instant
+(``core.min_dist``) after each step — the compiled path users run.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import math
 import re
@@ -25,8 +26,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from colav_env import BatchedCore, colav_v0
-from colav_env.core import DampedController
+from colav_env import BASE_INFO_KEYS, BatchedCore, colav_v0
+from colav_env.controller import Controller, damped, damped_controller
 from colav_env.sensing import (
     Bias,
     Delay,
@@ -38,14 +39,17 @@ from colav_env.sensing import (
     paper_sensing,
 )
 from shields import (
+    SHIELD_INFO_KEYS,
     AvoidanceShield,
     Design,
     InfeasibleDesignError,
-    ShieldController,
     design,
     design_for,
+    design_of,
     install,
 )
+from shields.law import P_H, avoidance_controller
+from tests.controllers import StepMax
 from train.policies import aggressive_policy, goal_policy
 
 SHIELD_KEYS = ("shield_active", "avoidance", "in_conflict")
@@ -120,43 +124,23 @@ def shielded_env(name: str, **options) -> AvoidanceShield:
 
 
 # ------------------------------------------------------------------------------ recording
-class SubstepRecorder:
-    """Wraps a core controller; records, at every substep and per scene / agent, the true
-    distance, the speed, ‖u_i‖, ‖d_i‖ and the measured distance ‖q_i − q̂_j‖ the law sees.
+class SubstepRecorder(StepMax):
+    """The kernel's own per-substep maxima (speed, ‖u_i‖, ‖d_i‖, the measured distance the
+    law sees) over every recorded step, and each scene's exact minimum distance (every
+    instant, not only the samples). Call :meth:`after_step` after each policy step."""
 
-    Call :meth:`end_of_step` after each policy step to cover the state after the last substep.
-    """
+    @property
+    def substeps(self) -> int:
+        return self.steps * self.core.substeps * self.core.B
 
-    def __init__(self, inner, n_scenes: int, keep_controls: bool = False) -> None:
-        self.inner = inner
-        self.min_distance = np.full(n_scenes, np.inf)
-        self.max_speed = np.zeros(2)
-        self.max_control = np.zeros(2)
-        self.max_error = np.zeros(2)
-        self.max_measured = np.zeros(2)
-        self.substeps = 0
-        self.controls: list[np.ndarray] = [] if keep_controls else None
 
-    def __call__(self, u_o, q, v, q_hat_rel, detected):
-        u, frac, conflict = self.inner(u_o, q, v, q_hat_rel, detected)
-        rel = q[:, 0] - q[:, 1]
-        np.minimum(self.min_distance, np.linalg.norm(rel, axis=-1), out=self.min_distance)
-        np.maximum(self.max_speed, np.linalg.norm(v, axis=-1).max(axis=0), out=self.max_speed)
-        np.maximum(self.max_control, np.linalg.norm(u, axis=-1).max(axis=0), out=self.max_control)
-        # q_hat_rel[:, i] = q_i − (q_j + d_i)
-        err = np.stack([rel - q_hat_rel[:, 0], -rel - q_hat_rel[:, 1]], axis=1)
-        np.maximum(self.max_error, np.linalg.norm(err, axis=-1).max(axis=0), out=self.max_error)
-        measured = np.linalg.norm(q_hat_rel, axis=-1).max(axis=0)
-        np.maximum(self.max_measured, measured, out=self.max_measured)
-        self.substeps += q.shape[0]
-        if self.controls is not None:
-            self.controls.append(np.array(u))
-        return u, frac, conflict
-
-    def end_of_step(self, core: BatchedCore) -> None:
-        np.minimum(self.min_distance, core.min_dist, out=self.min_distance)
-        speed = np.linalg.norm(core.v, axis=-1).max(axis=0)
-        np.maximum(self.max_speed, speed, out=self.max_speed)
+def plain_twin(core: BatchedCore) -> Controller:
+    """The default controller (eq. 2 with u^a ≡ 0) with the installed shield's start
+    clearance and cost radius: the unshielded twin of a shielded run, same draws."""
+    c = core.controller
+    return dataclasses.replace(
+        damped_controller(core.k), start_clearance=c.start_clearance, cost_radius=c.cost_radius
+    )
 
 
 def run_batched(
@@ -165,40 +149,38 @@ def run_batched(
     """``scenes`` random-scenario episodes of ``steps`` policy steps under the aggressive
     policy, in one core with the law of design ``d`` installed by :func:`shields.install`.
     ``avoid=False`` is the unshielded twin: the same core, start clearance and draws, with
-    the default controller restored (eq. 2 with u^a ≡ 0).
+    the default controller (eq. 2 with u^a ≡ 0).
 
     :return: (recorder, initial positions (B, 2, n))
     """
     core = BatchedCore(config, n_scenes=scenes)
     install(core, d, **install_kw)
     if not avoid:
-        core.set_controller(None)
-    rec = SubstepRecorder(core.controller, scenes)
-    core.set_controller(rec)
+        core.use_controller(plain_twin(core))
+    rec = SubstepRecorder(core)
     core.seed(list(range(seed, seed + scenes)))
     core.reset_scenes(range(scenes))
     start = core.q.copy()
     for _ in range(steps):
         core.step(aggressive_policy(core.observations()))
-        rec.end_of_step(core)
+        rec.after_step()
     return rec, start
 
 
-def run_episode(env, *, seed, options=None, policy=aggressive_policy, keep_controls=False):
-    """One PettingZoo episode; returns (recorder, list of per-step infos incl. the reset's)."""
+def run_episode(env, *, seed, options=None, policy=aggressive_policy, states=False):
+    """One PettingZoo episode; returns (recorder, list of per-step infos incl. the reset's),
+    and with ``states`` also the (q, v) after every step."""
     base = env.unwrapped
     obs, info = env.reset(seed=seed, options=options)
-    rec = SubstepRecorder(base.core.controller, 1, keep_controls=keep_controls)
-    base.core.set_controller(rec)
+    rec = SubstepRecorder(base.core)
     infos = [info]
-    try:
-        while env.agents:
-            obs, _, _, _, info = env.step({a: policy(obs[a]) for a in env.agents})
-            rec.end_of_step(base.core)
-            infos.append(info)
-    finally:
-        base.core.set_controller(rec.inner)
-    return rec, infos
+    trail = []
+    while env.agents:
+        obs, _, _, _, info = env.step({a: policy(obs[a]) for a in env.agents})
+        rec.after_step()
+        infos.append(info)
+        trail.append(np.concatenate([base.core.q[0], base.core.v[0]]))
+    return (rec, infos, np.array(trail)) if states else (rec, infos)
 
 
 def assert_bounds(rec: SubstepRecorder, core: BatchedCore, exercised: bool = False) -> None:
@@ -390,16 +372,15 @@ def test_actual_error_beyond_the_design_is_recorded_not_asserted(base, factor, r
 def test_one_agent_shielded_is_recorded_not_asserted(name, only, record_property):
     """Remark 4.2: the non-cooperative partner chases at full μ̄_j unshielded."""
     env = make_env(CASES[name], max_cycles=50, start_min_distance=1.5)
-    with warns_not_applicable("only one agent is shielded"):
-        sh = AvoidanceShield(env, design=case_design(name), agents=[only], strict=False)
+    with warns_not_applicable("not every agent is shielded"):
+        sh = AvoidanceShield(env, design=case_design(name), shielded=[only], strict=False)
     assert sh.shielded_agents == (only,)
     rec, infos = run_episode(sh, seed=0)
     other = "agent_1" if only == "agent_0" else "agent_0"
     assert max(i[only]["avoidance"] for i in infos) > 0  # the shielded one avoids
     assert all(i[other][k] == 0.0 for i in infos for k in SHIELD_KEYS)  # the other never
-    shielded = tuple(a == only for a in ("agent_0", "agent_1"))
     config = env.unwrapped.config
-    with warns_not_applicable("only one agent is shielded"):
+    with warns_not_applicable("not every agent is shielded"):
         batch, _ = run_batched(
             config,
             case_design(name),
@@ -407,7 +388,7 @@ def test_one_agent_shielded_is_recorded_not_asserted(name, only, record_property
             steps=50,
             seed=3000,
             strict=False,
-            shielded=shielded,
+            shielded=[only],
         )
     m = batch.min_distance
     record_property("min_distance", float(m.min()))
@@ -449,7 +430,7 @@ def test_design_exposed_and_solved_from_the_env_by_default():
         assert sh.design == design_for(env)
         assert sh.design.delta == pytest.approx(env.delta)
         core = env.unwrapped.core
-        assert core.hypothesis_radius == max(sh.design.r_bar)
+        assert core.start_clearance == max(sh.design.r_bar)
         assert core.r == sh.design.r
     assert case_design("delay").delta != case_design("paper").delta  # not a fixed default
 
@@ -461,9 +442,20 @@ def test_an_explicit_design_is_used():
     )
     sh = AvoidanceShield(env, design=d)
     assert sh.design is d
-    assert env.core.r == 2.33 and env.core.hypothesis_radius == max(d.r_bar)
-    assert isinstance(env.core.controller, ShieldController)
-    np.testing.assert_array_equal(env.core.controller.h, d.h)
+    assert env.core.r == 2.33 and env.core.start_clearance == max(d.r_bar)
+    assert env.core.controller.control is avoidance_controller
+    assert env.core.controller.owner is d and design_of(env) is d
+    np.testing.assert_array_equal(env.core.controller.params[:, P_H], d.h)
+    assert env.render_regions == (d.r, d.r_bar)
+    assert env.info_keys == BASE_INFO_KEYS + SHIELD_INFO_KEYS
+
+
+def assert_plain(env) -> None:
+    """No shield installed: the env runs its own damped objective, nothing else."""
+    c = env.core.controller
+    assert c.control is damped and design_of(env) is None
+    assert c.start_clearance is None and c.cost_radius is None and env.render_regions is None
+    assert env.info_keys == BASE_INFO_KEYS
 
 
 def test_valid_env_and_design_give_no_warning():
@@ -499,8 +491,7 @@ def test_strict_raises_naming_the_violated_hypothesis(what):
     assert isinstance(err.value, ValueError)
     assert "strict=False" in str(err.value)
     # nothing was installed
-    assert env.shield is None and isinstance(env.core.controller, DampedController)
-    assert env.core.hypothesis_radius is None
+    assert_plain(env)
 
 
 @pytest.mark.parametrize("what", [w for w in VIOLATIONS if w != "R"])
@@ -509,7 +500,7 @@ def test_not_strict_warns_and_installs(what):
     env = colav_v0.parallel_env(max_cycles=5, **options)
     with warns_not_applicable(match):
         sh = AvoidanceShield(env, design=case_design("paper"), strict=False)
-    assert env.shield is sh and env.core.controller is sh.controller
+    assert design_of(env) is sh.design and env.core.controller is sh.controller
     run_episode(sh, seed=0)
 
 
@@ -518,7 +509,7 @@ def test_not_strict_still_refuses_when_the_law_is_undefined():
     env = colav_v0.parallel_env(max_cycles=5, R=(4.0, 4.0))
     with pytest.raises(InfeasibleDesignError, match=r"h_0 = .* < R_0 = 4 m"):
         AvoidanceShield(env, design=case_design("paper"), strict=False)
-    assert env.shield is None and isinstance(env.core.controller, DampedController)
+    assert_plain(env)
 
 
 def test_strict_raises_infeasible_when_R_does_not_exceed_the_designs_h():
@@ -530,18 +521,20 @@ def test_strict_raises_infeasible_when_R_does_not_exceed_the_designs_h():
 def test_unknown_shielded_agent_raises():
     env = colav_v0.parallel_env()
     with pytest.raises(ValueError, match=r"unknown agents \['agent_7'\]"):
-        AvoidanceShield(env, agents=["agent_0", "agent_7"])
-    assert env.shield is None and isinstance(env.core.controller, DampedController)
+        AvoidanceShield(env, shielded=["agent_0", "agent_7"])
+    with pytest.raises(TypeError, match=r"now AvoidanceShield\(shielded=...\)"):
+        AvoidanceShield(env, agents=["agent_0"])
+    assert_plain(env)
 
 
 def test_wrapping_twice_raises():
     env = colav_v0.parallel_env()
     sh = AvoidanceShield(env)
-    with pytest.raises(ValueError, match="already has an AvoidanceShield"):
+    with pytest.raises(ValueError, match="already runs the controller 'avoidance law"):
         AvoidanceShield(sh)
-    with pytest.raises(ValueError, match="already has an AvoidanceShield"):
+    with pytest.raises(ValueError, match="already runs the controller 'avoidance law"):
         AvoidanceShield(env)
-    assert env.shield is sh
+    assert env.core.controller is sh.controller
 
 
 def test_shield_infos_at_reset_and_every_step_numeric_bounded_nonzero_in_encounters():
@@ -609,7 +602,8 @@ def test_far_apart_shield_on_and_off_are_bit_identical():
 
 def test_objective_is_switched_off_inside_h():
     """Agents held inside h_i (the measured distance < h_i at every substep): two opposite
-    actions give the same control, up to rounding; without the law they differ by 2 μ̄_i."""
+    actions give the same trajectory, up to rounding — u^o has no effect; without the law
+    they differ (by 2 μ̄_i in control at the first substep)."""
     d = case_design("paper")
     opts = {"q": np.array([[0.0, 0.0], [4.0, 0.0]])}  # 4 m > max r̄ = 3.88 m, < h_i ≈ 5.3 m
     acts = [
@@ -617,23 +611,22 @@ def test_objective_is_switched_off_inside_h():
         {"agent_0": np.array([-1.0, 0.0]), "agent_1": np.array([1.0, 0.0])},  # apart
     ]
 
-    def controls(env):
-        out = []
-        for a in acts:
-            rec, infos = run_episode(
-                env, seed=5, options=opts, keep_controls=True, policy=_fixed(a)
-            )
-            out.append((np.concatenate(rec.controls), rec, infos))
-        return out
+    def runs(env):
+        return [run_episode(env, seed=5, options=opts, states=True, policy=_fixed(a)) for a in acts]
 
-    shield = controls(shielded_env("paper", max_cycles=3))
-    for _, rec, infos in shield:
+    shield = runs(shielded_env("paper", max_cycles=3))
+    for rec, infos, _ in shield:
         assert np.all(rec.max_measured < np.array(d.h))
         assert all(i[a]["in_conflict"] == 1.0 for i in infos[1:] for a in i)
-    np.testing.assert_allclose(shield[0][0], shield[1][0], rtol=0, atol=1e-9)
-    plain = controls(make_env(CASES["paper"], max_cycles=3))
-    diff = np.abs(plain[0][0][0] - plain[1][0][0])  # first substep, from the same state
-    np.testing.assert_allclose(np.linalg.norm(diff, axis=-1), [50.0, 60.0])
+    np.testing.assert_allclose(shield[0][2], shield[1][2], rtol=0, atol=1e-9)
+    plain = runs(make_env(CASES["paper"], max_cycles=3))
+    # v after the first step differs by 2 μ̄_i a h Σ (1 − k h)^m over its substeps
+    dv = np.linalg.norm(plain[0][2][0, 2:] - plain[1][2][0, 2:], axis=-1)
+    env = make_env(CASES["paper"])
+    k, h, S = env.core.k, env.config.h, env.config.substeps
+    expected = 2 * env.core.mu_bar * h * np.array([sum((1 - ki * h) ** m for m in range(S))
+                                                    for ki in k])  # fmt: skip
+    np.testing.assert_allclose(dv, expected, rtol=1e-9)
 
 
 def _fixed(actions: dict):

@@ -75,9 +75,13 @@ class ColavTaskClass(TaskClass):
 
             design = design_for(_env_config(options))
         # a partial, not a lambda: picklable for parallel_collection=True
-        return functools.partial(
-            make_env, shield=self.shielded, design=design, seed=seed, device=device, **options
-        )
+        if self.shielded:
+            from shields.torchrl import make_env as make_shielded
+
+            return functools.partial(
+                make_shielded, design=design, seed=seed, device=device, **options
+            )
+        return functools.partial(make_env, seed=seed, device=device, **options)
 
     def supports_continuous_actions(self) -> bool:
         return True

@@ -24,7 +24,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json, at
 from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.sensing import Scaled
-from train.policies import BUILTIN, EpisodeRandomPolicy, goal_policy
+from train.policies import BUILTIN, EpisodeRandomPolicy, forward_in_blocks, goal_policy
 from train.ray_cluster import RayArgs
 
 __all__ = [
@@ -67,11 +67,6 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
 
 
 # ---------------------------------------------------------------------- policies
-#: rows per forward pass of a trained network: every call has this shape, so an episode's
-#: action does not depend on how many scenes share its batch (torch's CPU kernels round
-#: small batches differently; measured here below 8 rows)
-FORWARD_BLOCK = 256
-
 #: what ``--policy`` accepts, for error messages
 POLICY_FORMATS = (
     "random, goal, aggressive; a train.ppo run directory DIR or DIR/policy.safetensors "
@@ -80,21 +75,6 @@ POLICY_FORMATS = (
     "checkpoint directory. TorchRL/BenchMARL policies (train.torchrl_mappo's policy.pt, "
     "BenchMARL experiment folders) are not loaded by train.evaluate"
 )
-
-
-def forward_in_blocks(fn: Callable[[np.ndarray], np.ndarray], flat: np.ndarray) -> np.ndarray:
-    """``fn`` over (M, obs_dim) rows in blocks of :data:`FORWARD_BLOCK` (the last zero-padded),
-    so each row's result is computed in a call of the same shape whatever M is."""
-    out = []
-    for i in range(0, len(flat), FORWARD_BLOCK):
-        block = flat[i : i + FORWARD_BLOCK]
-        n = len(block)
-        if n < FORWARD_BLOCK:
-            block = np.concatenate(
-                [block, np.zeros((FORWARD_BLOCK - n, flat.shape[1]), block.dtype)]
-            )
-        out.append(np.asarray(fn(block))[:n])
-    return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
 
 
 def _sb3_actions(policy, obs: np.ndarray) -> np.ndarray:
@@ -312,7 +292,7 @@ def run_episodes(
     seed: int,
     shield: bool = True,
     design=None,
-    shielded: tuple[bool, bool] = (True, True),
+    shielded: Sequence[str] | None = None,
     n_scenes: int = 256,
     record: int = 0,
     r: float | None = None,
@@ -328,9 +308,10 @@ def run_episodes(
     :param shield: install the avoidance shield
     :param design: the shield's design (``None``: solved for ``config``); a design made for
         another config puts the run outside the theorem (warned)
-    :param shielded: which agents apply the shield
+    :param shielded: the names of the agents that apply the shield (``None``: all)
     :param record: keep the positions of the first ``record`` episodes
-    :param r: Ω radius for violations when unshielded (default: the design's, else config.r)
+    :param r: Ω radius for violations when unshielded (default: config.r); a shielded run
+        counts them against its design's r
     :param allow_partial: on Ctrl-C (or SIGTERM, in the CLIs) return the finished episodes
         ``seed … seed + k − 1`` (``partial=True``): the longest run of finished episodes from
         the first, so which episodes count never depends on how (or how fast) they ended
@@ -339,20 +320,25 @@ def run_episodes(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     B = min(n_scenes, episodes)
-    core = BatchedCore(config, B)
-    used_design = None
+    used_design, controller = None, None
     if shield:
         import warnings
 
-        from shields.shield import install
+        from shields.shield import checked_controller
 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            used_design, _ = install(core, design, strict=False, shielded=shielded)
+            used_design, controller = checked_controller(
+                config, design, strict=False, shielded=shielded
+            )
         for w in caught:
             print(f"note: {w.message}", file=sys.stderr)
-    r_omega = r if r is not None else (used_design.r if used_design is not None else config.r)
-    core.r = r_omega
+        if r is not None and r != used_design.r:
+            raise ValueError(f"r = {r} differs from the shield's design r = {used_design.r}")
+    elif r is not None:  # the cost signal (Ω violations) of an unshielded run, against r
+        config = dataclasses.replace(config, r=float(r))
+    core = BatchedCore(config, B, controller)
+    r_omega = core.r
     res = {k: np.zeros(episodes) for k in PER_EPISODE}
     trajectories: list[list[np.ndarray]] = [[] for _ in range(min(record, episodes))]
     goals: list[np.ndarray] = [np.zeros(0)] * len(trajectories)
@@ -519,7 +505,7 @@ def evaluate(
     seed: int = 10_000,
     n_scenes: int = 256,
     error_scale: float = 1.0,
-    unshielded_agent: int | None = None,
+    shielded: Sequence[str] | None = None,
     record: int = 0,
     progress: bool = False,
     allow_partial: bool = False,
@@ -533,8 +519,6 @@ def evaluate(
     """
     if not (math.isfinite(error_scale) and error_scale >= 0):
         raise ValueError(f"error_scale must be finite and >= 0, got {error_scale}")
-    if unshielded_agent not in (None, 0, 1):
-        raise ValueError(f"unshielded_agent must be 0, 1 or None, got {unshielded_agent!r}")
     base = make_config(**env_kwargs)
     design = None
     if shield:
@@ -543,7 +527,6 @@ def evaluate(
         design = design_for(base)
     r = design.r if design is not None else _reference_r(base)
     config = stress_config(base, error_scale)
-    shielded = tuple(i != unshielded_agent for i in range(2))
     pol = load_policy(policy, config, seed, trust_pickle=trust_pickle)
     res, used = run_episodes(
         config,
@@ -568,7 +551,7 @@ def evaluate(
         "shield": shield,
         "seed": seed,
         "error_scale": error_scale,
-        "unshielded_agent": unshielded_agent,
+        "shielded": None if shielded is None else list(shielded),
         "delta_designed": list(base.delta),
         "delta_actual": list(config.delta),
         "env_options": {k: repr(v) for k, v in env_kwargs.items()},
@@ -718,7 +701,7 @@ def record_video(
     shield: bool = True,
     seed: int = 10_000,
     error_scale: float = 1.0,
-    unshielded_agent: int | None = None,
+    shielded: Sequence[str] | None = None,
     trust_pickle: bool = False,
     **env_kwargs: Any,
 ):
@@ -738,10 +721,9 @@ def record_video(
         from shields import AvoidanceShield
         from shields.shield import design_for
 
-        agents = [f"agent_{i}" for i in range(2) if i != unshielded_agent]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # outside the theorem is evaluate's note
-            env = AvoidanceShield(env, design_for(base), strict=False, agents=agents)
+            env = AvoidanceShield(env, design_for(base), strict=False, shielded=shielded)
     try:
         return record_episode(env, pol, path, seed=seed)
     finally:
@@ -776,7 +758,7 @@ def run_label(
     *,
     shield: bool,
     error_scale: float = 1.0,
-    unshielded_agent: int | None = None,
+    shielded: Sequence[str] | None = None,
     scenario: str = "random",
     max_cycles: int = 300,
     seed: int = 10_000,
@@ -784,8 +766,8 @@ def run_label(
 ) -> str:
     """A run's name, carrying every option that changes the run (defaults left out)."""
     parts = [policy, "shielded" if shield else "unshielded"]
-    if shield and unshielded_agent is not None:
-        parts.append(f"(agent_{unshielded_agent} unshielded)")
+    if shield and shielded is not None:
+        parts.append(f"(shielded: {', '.join(shielded) or 'none'})")
     if error_scale != 1.0:
         parts.append(f"errors {error_scale:g}×Δ")
     if scenario != "random":
@@ -821,8 +803,9 @@ class Args(RayArgs):
     """policy steps per episode"""
     error_scale: float = 1.0
     """multiply every sensing error (design kept for scale 1)"""
-    unshielded_agent: Literal[0, 1] | None = None
-    """leave this agent without the avoidance law (Remark 4.2)"""
+    shielded: tuple[str, ...] | None = None
+    """the agents that apply the avoidance law (default: all); ``--shielded agent_1`` leaves
+    agent_0 without it (Remark 4.2)"""
     json: Path | None = None
     """write the summary JSON here"""
     csv: Path | None = None
@@ -857,7 +840,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=a.seed,
             n_scenes=a.n_scenes,
             error_scale=a.error_scale,
-            unshielded_agent=a.unshielded_agent,
+            shielded=a.shielded,
             record=6 if a.figures else 0,
             progress=a.progress,
             allow_partial=True,  # SIGINT/SIGTERM: keep the finished episodes
@@ -873,7 +856,7 @@ def main(argv: list[str] | None = None) -> int:
         summary, res = out
         # a second signal while writing cannot leave a half-written file: each is atomic
         name = run_label(a.policy, shield=a.shield, error_scale=a.error_scale,
-                         unshielded_agent=a.unshielded_agent, scenario=a.scenario,
+                         shielded=a.shielded, scenario=a.scenario,
                          max_cycles=a.max_cycles, seed=a.seed)  # fmt: skip
         if summary["partial"]:
             lo, hi = summary["seeds"]
@@ -901,7 +884,7 @@ def main(argv: list[str] | None = None) -> int:
                                 dt=make_config(max_cycles=a.max_cycles).dt)  # fmt: skip
         if a.video:
             video = record_video(a.video, policy=a.policy, shield=a.shield, seed=a.seed,
-                                 error_scale=a.error_scale, unshielded_agent=a.unshielded_agent,
+                                 error_scale=a.error_scale, shielded=a.shielded,
                                  trust_pickle=a.trust_pickle, scenario=a.scenario,
                                  max_cycles=a.max_cycles)  # fmt: skip
             print(f"wrote {video.path} ({video.frames} frames, {video.steps} steps)")

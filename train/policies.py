@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from colav_env import paper
-from colav_env.single import goal_seeking_action
+from colav_env.paper import goal_seeking_action
 
 __all__ = [
     "goal_policy",

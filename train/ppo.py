@@ -232,9 +232,12 @@ def make_env(args: Args, seed: int):
     """The training VecEnv: the batched core, optionally shielded (no normalisation yet)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from colav_env.vec_env import make_vec_env
+    if args.shield:
+        from shields import make_vec_env
+    else:
+        from colav_env import make_vec_env
 
-    venv = make_vec_env(args.n_scenes, shield=args.shield, seed=seed, max_cycles=args.max_cycles)
+    venv = make_vec_env(args.n_scenes, seed=seed, max_cycles=args.max_cycles)
     return VecMonitor(venv, info_keywords=("success", "collision"))
 
 
@@ -339,7 +342,9 @@ def train(args: Args) -> Path:
     if ckpt is not None:
         _restore(model, venv, ckpt)
         rows = _kept_rows(out / "progress.csv", start)
-    design = venv.get_attr("design")[0]
+    from shields import design_of
+
+    design = design_of(venv.get_attr("core")[0])
     atomic_write_json(
         out / "config.json",
         {

@@ -153,6 +153,13 @@ def validate(args: Args) -> None:
 
 
 # ---------------------------------------------------------------------- the env
+def _design_dict(env) -> dict | None:
+    from shields import design_of
+
+    d = design_of(env)
+    return None if d is None else d.to_dict()
+
+
 def make_env(env_config: dict[str, Any]):
     """The RLlib env: ``ParallelPettingZooEnv`` over ``colav_v0.parallel_env``.
 
@@ -385,7 +392,7 @@ def train(args: Args) -> Path:
                     "python_hash_seed": hash_seed,
                     "cluster": ray.cluster_resources(),
                     "env": probe.config,
-                    "design": None if probe.shield is None else probe.shield.design.to_dict(),
+                    "design": _design_dict(probe),
                     "rllib": config.to_dict(),
                     "argv": sys.argv,
                 },

@@ -41,6 +41,7 @@ from colav_env.atomic import atomic_write, atomic_write_json
 from colav_env.config import make_config
 from colav_env.torchrl import GROUP, env_factory, rollout_metrics
 from shields import design_for
+from shields.torchrl import env_factory as shielded_env_factory
 from train.cli import dataclass_parser, parse_into
 
 __all__ = ["Args", "parse_args", "make_actor", "make_critic", "train", "main"]
@@ -211,10 +212,12 @@ def train(args: Args) -> dict:
     # env: n_envs colav envs one after the other, with per-agent episode returns; the shield's
     # design (conditions (9)-(10) for the env's parameters) is solved once and shared
     design = design_for(make_config(max_cycles=args.max_cycles)) if args.shield else None
-    base = SerialEnv(
-        args.n_envs,
-        env_factory(shield=args.shield, design=design, max_cycles=args.max_cycles, seed=args.seed),
+    factory = (
+        shielded_env_factory(design=design, max_cycles=args.max_cycles, seed=args.seed)
+        if args.shield
+        else env_factory(max_cycles=args.max_cycles, seed=args.seed)
     )
+    base = SerialEnv(args.n_envs, factory)
     env = TransformedEnv(
         base,
         RewardSum(

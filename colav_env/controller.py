@@ -1,0 +1,130 @@
+"""The controller interface: what turns an agent's objective control into its applied one.
+
+At every physics substep, for every agent i, the core calls the controller's compiled
+``control`` function (inlined into the step kernel, :func:`colav_env.step.kernels_for`)::
+
+    control(x, det, uo, v, par, u, sv)
+
+=========  =====================  ============================================================
+``x``      (M, n) in              row m: agent i's *measured* relative position q_i − q̂_j of
+                                  its m-th neighbour j [m] (M = N − 1; for two agents j = 1 − i)
+``det``    (M,) in                1.0 where that neighbour is detected (true distance ≤ R_i)
+``uo``     (n,) in                the objective control u^o_i = μ̄_i a / max(1, ‖a‖) [m/s²]
+``v``      (n,) in                agent i's velocity q̇_i [m/s]
+``par``    (P,) in                agent i's row of :attr:`Controller.params`
+``u``      (n,) out               the applied control u_i [m/s²]
+``sv``     (C,) out               this substep's values of the controller's infos
+=========  =====================  ============================================================
+
+It must be a ``numba.njit`` function (decorate it with :data:`control_function`, which
+inlines it so the step stays as fast as the built-in one) that reads nothing else and
+allocates nothing. The core reduces each ``sv`` entry over the step's substeps
+(:data:`colav_env.step.REDUCE_MEAN` or ``REDUCE_MAX``) into the info named by
+:attr:`Controller.info_keys`. What the env shows of a controller — its infos, the radius of
+the ``cost`` signal, the start clearance and the regions it draws — comes from the
+:class:`Controller` too; nothing outside the env writes its attributes.
+
+The environment's own controller, :func:`damped`, is eq. (2) without avoidance:
+u = u^o − k_i q̇_i. The paper's law is :func:`shields.law.avoidance_controller`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from colav_env._jit import inline
+from colav_env.step import BASE_INFO, REDUCE_MAX, REDUCE_MEAN
+
+__all__ = [
+    "Controller",
+    "control_function",
+    "damped",
+    "damped_controller",
+    "REDUCE_MEAN",
+    "REDUCE_MAX",
+]
+
+#: the decorator of a control function: ``numba.njit(cache=True, inline="always")``, with
+#: an on-disk cache name that changes whenever colav's kernel sources do
+control_function = inline
+
+
+@control_function
+def damped(x, det, uo, v, par, u, sv):
+    """Eq. (2) with u^a ≡ 0: ``u = u^o − k_i q̇_i`` with ``par = [k_i]`` (no infos)."""
+    for k in range(uo.shape[0]):
+        u[k] = uo[k] - par[0] * v[k]
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """A compiled per-substep controller and what the env shows of it.
+
+    :param control: the compiled ``control(x, det, uo, v, par, u, sv)`` (module docstring)
+    :param params: (N, P) float parameters, row i for agent i
+    :param info_keys: names of the C infos the controller reports (beside
+        :data:`colav_env.step.BASE_INFO`)
+    :param reduce: per info, :data:`REDUCE_MEAN` or :data:`REDUCE_MAX` over the substeps
+    :param cost_radius: radius [m] of the ``cost`` signal (true distance within it at any
+        instant of the step); ``None`` keeps the config's ``r``
+    :param start_clearance: starts must be farther apart than this [m] (random ones are
+        redrawn, fixed ones raise); ``None``: only the config's ``start_min_distance``
+    :param regions: ``(r, r_bar)`` the renderer draws as Ω and the W_i, or ``None``
+    :param name: a short label for messages and reprs
+    :param owner: the object that built it (e.g. the shield), for introspection
+    """
+
+    control: Any
+    params: np.ndarray
+    info_keys: tuple[str, ...] = ()
+    reduce: tuple[int, ...] = ()
+    cost_radius: float | None = None
+    start_clearance: float | None = None
+    regions: tuple[float, tuple[float, ...]] | None = None
+    name: str = "controller"
+    owner: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if getattr(self.control, "py_func", None) is None:
+            raise TypeError(
+                f"Controller.control must be a numba.njit function, got {self.control!r}"
+            )
+        params = np.ascontiguousarray(self.params, dtype=np.float64)
+        if params.ndim != 2 or not np.isfinite(params).all():
+            raise ValueError(
+                f"Controller.params must be a finite (N, P) array, got shape {params.shape}: "
+                f"{params.tolist()!r}"
+            )
+        params.setflags(write=False)
+        object.__setattr__(self, "params", params)
+        keys = tuple(self.info_keys)
+        if len(self.reduce) != len(keys):
+            raise ValueError(
+                f"Controller.reduce needs one entry per info key: {len(self.reduce)} for {keys}"
+            )
+        bad = [r for r in self.reduce if r not in (REDUCE_MEAN, REDUCE_MAX)]
+        if bad:
+            raise ValueError(f"Controller.reduce entries must be REDUCE_MEAN or REDUCE_MAX: {bad}")
+        clash = sorted(set(keys) & set(BASE_INFO)) or sorted(k for k in keys if keys.count(k) > 1)
+        if clash:
+            raise ValueError(f"Controller.info_keys repeat or shadow the env's infos: {clash}")
+        object.__setattr__(self, "info_keys", keys)
+        object.__setattr__(self, "reduce", tuple(int(r) for r in self.reduce))
+        for name in ("cost_radius", "start_clearance"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"Controller.{name} must be None or finite > 0, got {value!r}")
+
+    @property
+    def reduce_array(self) -> np.ndarray:
+        """:attr:`reduce` as the kernels take it, (C,) int64."""
+        return np.asarray(self.reduce, dtype=np.int64)
+
+
+def damped_controller(k) -> Controller:
+    """The environment's default: :func:`damped` with gains ``k`` (N,) [1/s]."""
+    k = np.asarray(k, dtype=float)
+    return Controller(damped, k.reshape(-1, 1), name="damped objective")

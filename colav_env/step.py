@@ -1,0 +1,473 @@
+"""The policy step in compiled code: every physics substep of every scene in one call.
+
+Per scene, per substep of length ``hsub`` (the data path of ``docs/architecture.md``):
+
+1. **control** — every agent's controller maps its objective u^o, its velocity and its
+   *measured* relative positions q_i − q̂_j to a control u_i (:func:`kernels_for` binds the
+   controller in; the environment's own is the damped objective of
+   :mod:`colav_env.controller`);
+2. **ZOH** — the exact zero-order-hold step of eq. (1), positions into the delay history;
+3. **measurement** — each agent's fresh q̂_j = q_j + d_i (:mod:`colav_env.sensing_terms`);
+4. **monitor** — the errors against their declared bounds, the exact smallest distance over
+   the hold (:mod:`colav_env.hold`), the controller's per-substep values reduced.
+
+Then rewards, episode end, infos and observations. The kernels take and return named
+records (:class:`State`, :class:`Sensing`, :class:`Params`, :class:`Control`, :class:`Out`,
+:class:`Scratch`); infos are addressed by the names of :data:`BASE_INFO` and the
+controller's :attr:`~colav_env.controller.Controller.info_keys`.
+
+A user-defined (Python) sensing model runs the same pieces with its measurement taken
+between them in Python (:meth:`colav_env.core.BatchedCore.step`): the substep loop exists once.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import re
+from collections import namedtuple
+
+import numba as nb
+import numpy as np
+
+from colav_env._jit import SOURCE_DIGEST, file_digest, inline, jit, renamed
+from colav_env.hold import cubic_coefficients, hold_min, monotone_over_hold
+from colav_env.numerics import norm_plain, norm_scaled
+from colav_env.sensing_terms import err_norms, measure_scene
+
+__all__ = [
+    "BASE_INFO",
+    "DIAG_COLUMNS",
+    "BOUND_RTOL",
+    "V_TINY",
+    "REDUCE_MEAN",
+    "REDUCE_MAX",
+    "State",
+    "Sensing",
+    "Params",
+    "Control",
+    "Out",
+    "Scratch",
+    "Kernels",
+    "kernels_for",
+    "objective_rows",
+    "observations_rows",
+    "advance_rows",
+]
+
+#: the infos every step reports, per agent, in this order (a controller's follow them)
+BASE_INFO = (
+    "distance",
+    "min_distance",
+    "measured_distance",
+    "collision",
+    "cost",
+    "detected",
+    "at_goal",
+    "success",
+    "sensing_bound_exceeded",
+)
+_COLUMN = {name: c for c, name in enumerate(BASE_INFO)}
+I_DISTANCE = _COLUMN["distance"]
+I_MIN_DISTANCE = _COLUMN["min_distance"]
+I_MEASURED = _COLUMN["measured_distance"]
+I_COLLISION = _COLUMN["collision"]
+I_COST = _COLUMN["cost"]
+I_DETECTED = _COLUMN["detected"]
+I_AT_GOAL = _COLUMN["at_goal"]
+I_SUCCESS = _COLUMN["success"]
+I_EXCEEDED = _COLUMN["sensing_bound_exceeded"]
+N_BASE = len(BASE_INFO)
+
+#: per-agent diagnostics of a step (:attr:`colav_env.core.BatchedCore.diagnostics`), each the
+#: largest over its substeps: the measurement error ‖d_i‖ [m], the speed ‖q̇_i‖ at a hold's
+#: end [m/s] (it is affine within a hold, so largest at an end), the applied control ‖u_i‖
+#: [m/s²] and the measured distance ‖q_i − q̂_j‖ the controller was given [m]
+DIAG_COLUMNS = ("max_error", "max_speed", "max_control", "max_measured")
+#: a measurement error counts as exceeding its declared bound Δ_i beyond Δ_i (1 + this)
+BOUND_RTOL = 1e-9
+#: Velocity components below this [m/s] are set to exactly 0 after each substep. The
+#: damping of eq. (2) decays a resting agent's velocity geometrically; without this it
+#: reaches subnormal floats, where every arithmetic operation becomes ~100x slower. 1e-150
+#: keeps squares normal and is physically zero (a metre in 3e142 years).
+V_TINY = 1e-150
+#: how a controller's per-substep value becomes its info: the mean over the step's
+#: substeps, or the maximum
+REDUCE_MEAN, REDUCE_MAX = 0, 1
+
+#: the state of B scenes of N agents in n dimensions: q, v, goal (B, N, n) [m, m/s, m];
+#: hist (B, H, N, n) past positions; q_meas (B, N, n) agent i's measurement of agent j;
+#: err_norm (B, N) its error ‖d_i‖; t (B,) steps since reset; min_dist (B,) the episode's
+#: exact minimum distance; rng (B, 4) uint64 streams
+State = namedtuple("State", "q v goal hist q_meas err_norm t min_dist rng")
+#: the compiled sensing terms (:func:`colav_env.sensing.pack_terms`) and the declared
+#: bounds Δ_i (1 + :data:`BOUND_RTOL`) (N,)
+Sensing = namedtuple("Sensing", "types coef kdel fpar bound")
+#: per-agent μ̄_i and R_i (N,), reward weights w (progress, success, collision, effort,
+#: time), substeps, hold [s], r* and the cost radius [m], goal and speed tolerances,
+#: terminate_on_success, max_cycles
+Params = namedtuple(
+    "Params",
+    "mu_bar Rdet w substeps hsub r_star r_cost goal_tol speed_tol term_on_success max_cycles",
+)
+#: a controller's parameters (N, P) — row i is agent i's — and the reduction of each of its
+#: C per-substep values (C,) int64 (:data:`REDUCE_MEAN` or :data:`REDUCE_MAX`)
+Control = namedtuple("Control", "par reduce")
+#: obs (B, N, obs_dim) float32, reward (B, N), terminated, truncated (B,) bool,
+#: info (B, N, len(BASE_INFO) + C), diag (B, N, len(DIAG_COLUMNS))
+Out = namedtuple("Out", "obs reward terminated truncated info diag")
+#: scratch space, so the kernels allocate nothing: vec (B, 7, 3n + 2), agent (B, 4, N),
+#: uv (B, 2, N, n) objective and applied controls, nbr (B, M, n) and det (B, M) an agent's
+#: M = N − 1 measured neighbours, stats (B, N, C) and sv (B, N, max(C, 1)), scene (B, 2)
+Scratch = namedtuple("Scratch", "vec agent uv nbr det stats sv scene")
+# rows of Scratch.vec / .agent / .scene
+_D, _TMP, _REL, _P0, _W0, _A0, _X = 0, 1, 2, 3, 4, 5, 6
+_G_BEFORE, _EXCEEDED, _AT_GOAL, _G_AFTER = 0, 1, 2, 3
+_STEP_MIN, _DIST = 0, 1
+
+
+def scratch(B: int, N: int, n: int, C: int) -> Scratch:
+    """Zeroed :class:`Scratch` for B scenes of N agents, n DOF, a controller with C values."""
+    return Scratch(
+        np.zeros((B, 7, 3 * n + 2)),
+        np.zeros((B, 4, N)),
+        np.zeros((B, 2, N, n)),
+        np.zeros((B, max(N - 1, 1), n)),
+        np.zeros((B, max(N - 1, 1))),
+        np.zeros((B, N, C)),
+        np.zeros((B, N, max(C, 1))),
+        np.zeros((B, 2)),
+    )
+
+
+# ---------------------------------------------------------------------- pieces of a step
+@jit
+def _objective(a, mu_bar, n, out):
+    """u^o = μ̄ a / max(1, ‖a‖) (the action map of eq. 2's objective) into out (n,)."""
+    an = max(1.0, norm_scaled(a, n))
+    for k in range(n):
+        out[k] = mu_bar * (a[k] / an)  # a/‖a‖ first: μ̄·a overflows for huge finite a
+
+
+@jit
+def objective_rows(a, mu_bar, out):
+    """:func:`_objective` for each row of a (M, n) with μ̄ (M,) into out (M, n)."""
+    for m in range(a.shape[0]):
+        _objective(a[m], mu_bar[m], a.shape[1], out[m])
+
+
+@inline
+def _pair_distance(b, q, n, rel):
+    """‖q_0 − q_1‖ of scene b (rel is scratch)."""
+    for k in range(n):
+        rel[k] = q[b, 0, k] - q[b, 1, k]
+    return norm_plain(rel, n)
+
+
+@inline
+def _begin_scene(b, st, actions, par, out, sc):
+    """Start of scene b's step: accumulators zeroed, objective controls u^o and the
+    distances to goal before the step."""
+    q, goal = st.q, st.goal
+    agent, stats, diag, scene, mu_bar = sc.agent, sc.stats, out.diag, sc.scene, par.mu_bar
+    N, n = q.shape[1], q.shape[2]
+    rel = sc.vec[b, _REL]
+    uo = sc.uv[b, 0]
+    for i in range(N):
+        agent[b, _EXCEEDED, i] = 0.0
+        for c in range(stats.shape[2]):
+            stats[b, i, c] = 0.0
+        for c in range(diag.shape[2]):
+            diag[b, i, c] = 0.0
+        _objective(actions[b, i], mu_bar[i], n, uo[i])
+        for k in range(n):
+            rel[k] = goal[b, i, k] - q[b, i, k]
+        agent[b, _G_BEFORE, i] = norm_plain(rel, n)
+    scene[b, _STEP_MIN] = 1e300  # finite: the kernels assume no inf operands
+    scene[b, _DIST] = _pair_distance(b, q, n, rel)  # a substep's start: the last one's end
+
+
+@inline
+def _advance_scene(b, q, v, u, hist, slot, hsub, n):
+    """Exact ZOH step of eq. (1) for every agent under u (N, n), velocities below V_TINY
+    set to 0 (no subnormals), and the new positions written to history slot ``slot``."""
+    for i in range(q.shape[1]):
+        for k in range(n):
+            q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
+            v[b, i, k] += u[i, k] * hsub
+            if abs(v[b, i, k]) < V_TINY:
+                v[b, i, k] = 0.0
+            hist[b, slot, i, k] = q[b, i, k]
+
+
+@jit
+def advance_rows(q, v, u, hist, slot, hsub):
+    """:func:`_advance_scene` for every scene under u (B, N, n)."""
+    for b in range(q.shape[0]):
+        _advance_scene(b, q, v, u[b], hist, slot, hsub, q.shape[2])
+
+
+_control = None  # the controller: bound per controller by kernels_for
+
+
+def _control_scene(b, slot, st, par, ctl, out, sc):
+    """Step 1–2 of a substep of scene b: every agent's control, then the ZOH step into
+    history slot ``slot``. The hold's relative state goes to scratch for the monitor."""
+    q, v, q_meas = st.q, st.v, st.q_meas
+    stats, Rdet, cpar, reduce, diag = sc.stats, par.Rdet, ctl.par, ctl.reduce, out.diag
+    N, n = q.shape[1], q.shape[2]
+    dist = sc.scene[b, _DIST]
+    uo, u = sc.uv[b, 0], sc.uv[b, 1]
+    x, det = sc.nbr[b], sc.det[b]
+    for i in range(N):
+        for k in range(n):  # agent i's measured relative position of agent j = 1 − i
+            x[0, k] = q[b, i, k] - q_meas[b, i, k]
+        det[0] = 1.0 if dist <= Rdet[i] else 0.0
+        sv = sc.sv[b, i]
+        _control(x, det, uo[i], v[b, i], cpar[i], u[i], sv)
+        c2 = 0.0
+        m2 = 0.0
+        for k in range(n):
+            c2 += u[i, k] * u[i, k]
+            m2 += x[0, k] * x[0, k]
+        diag[b, i, 2] = max(diag[b, i, 2], c2)  # squares; the step's end takes the roots
+        diag[b, i, 3] = max(diag[b, i, 3], m2)
+        for c in range(reduce.shape[0]):
+            if reduce[c] == REDUCE_MEAN:
+                stats[b, i, c] += sv[c]
+            else:
+                stats[b, i, c] = max(stats[b, i, c], sv[c])
+    p0, w0, a0 = sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0]
+    for k in range(n):
+        p0[k] = q[b, 0, k] - q[b, 1, k]
+        w0[k] = v[b, 0, k] - v[b, 1, k]
+        a0[k] = u[0, k] - u[1, k]
+    _advance_scene(b, q, v, u, st.hist, slot, par.hsub, n)
+
+
+@inline
+def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
+    """Run-time checks after a substep of scene b: ‖d_i‖ = ‖q̂_j − q_j‖ against the declared
+    bound (``exceeded``), and the step's largest squared error and speed into ``diag``."""
+    for i in range(q.shape[1]):
+        e2 = 0.0
+        s2 = 0.0
+        for k in range(n):
+            x = q_meas[b, i, k] - q[b, 1 - i, k]
+            e2 += x * x
+            s2 += v[b, i, k] * v[b, i, k]
+        if not e2 <= bound[i] * bound[i]:  # NaN counts as exceeded
+            exceeded[i] = 1.0
+        diag[b, i, 0] = max(diag[b, i, 0], e2)  # squares here; the step's end takes roots
+        diag[b, i, 1] = max(diag[b, i, 1], s2)
+
+
+@inline
+def _monitor_scene(b, st, sens, par, out, sc):
+    """Step 4 of a substep of scene b (after its measurement): the run-time checks and the
+    exact smallest distance over the hold just taken."""
+    q, n, scene = st.q, st.q.shape[2], sc.scene
+    _check_scene(b, q, st.v, st.q_meas, sens.bound, n, sc.agent[b, _EXCEEDED], out.diag)
+    dist = _pair_distance(b, q, n, sc.vec[b, _REL])
+    scene[b, _DIST] = dist
+    step_min = min(scene[b, _STEP_MIN], dist)
+    p0, w0, a0 = sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0]
+    c0, c1, c2, c3 = cubic_coefficients(p0, w0, a0, n)
+    if not monotone_over_hold(c0, c1, c2, c3, par.hsub):  # rare: a closest approach
+        step_min = min(step_min, hold_min(p0, w0, a0, par.hsub, n))
+    scene[b, _STEP_MIN] = step_min
+
+
+@inline
+def _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel):
+    """The observations of scene b (layout of :class:`colav_env.ColavParallelEnv`)."""
+    N = q.shape[1]
+    dist = _pair_distance(b, q, n, rel)
+    for i in range(N):
+        det = dist <= Rdet[i]
+        for k in range(n):
+            obs[b, i, k] = goal[b, i, k] - q[b, i, k]
+            obs[b, i, n + k] = v[b, i, k]
+            obs[b, i, 2 * n + k] = (q_meas[b, i, k] - q[b, i, k]) if det else 0.0
+        obs[b, i, 3 * n] = 1.0 if det else 0.0
+        for a in range(N):
+            obs[b, i, 3 * n + 1 + a] = 1.0 if a == i else 0.0
+
+
+@jit
+def observations_rows(q, v, goal, q_meas, Rdet, obs):
+    """:func:`_obs_scene` for every scene into obs (B, N, obs_dim) float32."""
+    n = q.shape[2]
+    rel = np.empty(n)
+    for b in range(q.shape[0]):
+        _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
+
+
+@inline
+def _finish_scene(b, st, actions, par, ctl, out, sc):
+    """End of scene b's policy step: the diagnostics' roots, counters, rewards, episode end,
+    infos and observations. The step's smallest distance is the exact one over every hold
+    interval, not only at the samples."""
+    q, v, goal, q_meas = st.q, st.v, st.goal, st.q_meas
+    t, min_dist, diag, stats = st.t, st.min_dist, out.diag, sc.stats
+    reward, terminated, truncated, info = out.reward, out.terminated, out.truncated, out.info
+    Rdet, reduce = par.Rdet, ctl.reduce
+    N, n = q.shape[1], q.shape[2]
+    rel, tmp = sc.vec[b, _REL], sc.vec[b, _TMP]
+    g_before, exceeded = sc.agent[b, _G_BEFORE], sc.agent[b, _EXCEEDED]
+    at_goal, g_after = sc.agent[b, _AT_GOAL], sc.agent[b, _G_AFTER]
+    w, S = par.w, par.substeps
+    step_min = sc.scene[b, _STEP_MIN]
+    for i in range(N):
+        for c in range(diag.shape[2]):
+            diag[b, i, c] = math.sqrt(diag[b, i, c])
+    err_norms(b, q, q_meas, st.err_norm, n, tmp)
+    t[b] += 1
+    min_dist[b] = min(min_dist[b], step_min)
+    both = True
+    for i in range(N):
+        for k in range(n):
+            rel[k] = goal[b, i, k] - q[b, i, k]
+        g_after[i] = norm_plain(rel, n)
+        sp = norm_plain(v[b, i], n)
+        at_goal[i] = 1.0 if (g_after[i] <= par.goal_tol and sp <= par.speed_tol) else 0.0
+        both = both and at_goal[i] == 1.0
+    collision = step_min <= par.r_star
+    term = (both and par.term_on_success) or collision
+    terminated[b] = term
+    truncated[b] = (t[b] >= par.max_cycles) and not term
+    dist_end = _pair_distance(b, q, n, rel)
+    for i in range(N):
+        asq = 0.0  # effort of the saturated action u^o/μ̄ = a / max(1, ‖a‖) (no overflow)
+        an = max(1.0, norm_scaled(actions[b, i], n))
+        for k in range(n):
+            asq += (actions[b, i, k] / an) * (actions[b, i, k] / an)
+        reward[b, i] = (
+            w[0] * (g_before[i] - g_after[i])
+            + w[1] * (1.0 if both else 0.0)
+            - w[2] * (1.0 if collision else 0.0)
+            - w[3] * asq
+            - w[4]
+        )
+        for k in range(n):
+            tmp[k] = q[b, i, k] - q_meas[b, i, k]
+        info[b, i, I_DISTANCE] = dist_end
+        info[b, i, I_MIN_DISTANCE] = min_dist[b]
+        info[b, i, I_MEASURED] = norm_plain(tmp, n)
+        info[b, i, I_COLLISION] = 1.0 if collision else 0.0
+        info[b, i, I_COST] = 1.0 if step_min <= par.r_cost else 0.0
+        info[b, i, I_DETECTED] = 1.0 if dist_end <= Rdet[i] else 0.0
+        info[b, i, I_AT_GOAL] = at_goal[i]
+        info[b, i, I_SUCCESS] = 1.0 if both else 0.0
+        info[b, i, I_EXCEEDED] = exceeded[i]
+        for c in range(reduce.shape[0]):
+            s = stats[b, i, c]
+            info[b, i, N_BASE + c] = s / S if reduce[c] == REDUCE_MEAN else s
+    _obs_scene(b, q, v, goal, q_meas, Rdet, n, out.obs, rel)
+
+
+# ---------------------------------------------------------------------- whole steps
+def _scene_step(b, ptr, actions, st, sens, par, ctl, out, sc):
+    """One policy step of scene b (see the module docstring); ``ptr`` is the history slot
+    of the latest sample."""
+    n, H = st.q.shape[2], st.hist.shape[1]
+    _begin_scene(b, st, actions, par, out, sc)
+    for sub in range(par.substeps):
+        slot = (ptr + sub + 1) % H
+        _control_scene(b, slot, st, par, ctl, out, sc)
+        measure_scene(b, st.q, st.v, st.hist, slot, H, n, sens.types, sens.coef, sens.kdel,
+                      sens.fpar, st.rng, st.q_meas, st.err_norm, sc.vec[b, _D],
+                      sc.vec[b, _TMP])  # fmt: skip
+        _monitor_scene(b, st, sens, par, out, sc)
+    _finish_scene(b, st, actions, par, ctl, out, sc)
+
+
+def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
+    """One policy step of every scene; writes ``st`` and ``out``.
+
+    Each scene is one call of :func:`_scene_step`, which takes the records whole. (Inlined
+    into numba's parallel loop itself, writes through record fields are lost — seen with
+    numba 0.68.1; a called function is not affected, tests/test_kernels.py checks it.)"""
+    for b in nb.prange(st.q.shape[0]):
+        _scene_step(b, ptr, actions, st, sens, par, ctl, out, sc)
+
+
+def _control_rows(slot, st, par, ctl, out, sc):
+    """Steps 1–2 of one substep for every scene (the Python-sensing path)."""
+    for b in range(st.q.shape[0]):
+        _control_scene(b, slot, st, par, ctl, out, sc)
+
+
+@jit
+def begin_rows(st, actions, par, out, sc):
+    """:func:`_begin_scene` for every scene (the Python-sensing path)."""
+    for b in range(st.q.shape[0]):
+        _begin_scene(b, st, actions, par, out, sc)
+
+
+@jit
+def monitor_rows(st, sens, par, out, sc):
+    """:func:`_monitor_scene` for every scene (the Python-sensing path)."""
+    for b in range(st.q.shape[0]):
+        _monitor_scene(b, st, sens, par, out, sc)
+
+
+@jit
+def finish_rows(st, actions, par, ctl, out, sc):
+    """:func:`_finish_scene` for every scene (the Python-sensing path)."""
+    for b in range(st.q.shape[0]):
+        _finish_scene(b, st, actions, par, ctl, out, sc)
+
+
+# The state is finite by construction (actions are validated, every division is guarded), so
+# the kernel may assume no NaN/inf operands; with NumPy's error model (no Python exception
+# checks on divisions) that lets LLVM keep the substep loop branch-light: ~3x faster.
+# Neither flag reorders arithmetic, so results stay those of the Python-sensing path (tested).
+_KERNEL_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"nnan", "ninf"})
+
+#: the compiled step of one controller: ``serial`` and ``parallel`` (over scenes) whole
+#: steps ``(st, ptr, actions, sens, par, ctl, out, sc)``, and ``control_rows`` for the
+#: Python-sensing path
+Kernels = namedtuple("Kernels", "serial parallel control_rows tag")
+_BOUND: dict = {}
+
+
+def kernels_for(control) -> Kernels:
+    """The step kernels with the compiled controller ``control`` bound in (built once).
+
+    ``control`` is a numba-jitted function ``control(x, det, uo, v, par, u, sv)`` (the
+    interface of :class:`colav_env.controller.Controller`). It becomes a global of a copy
+    of this module's substep loop, so numba inlines it and caches the result on disk under
+    a name of its own: the controller's qualified name and the digests of its file and of
+    the kernel sources. (Passed as a first-class function argument instead it is called
+    through a pointer, 8x slower per call, and a dispatcher-typed argument defeats the
+    on-disk cache; ``docs/architecture.md``.)
+    """
+    key = control
+    if key in _BOUND:
+        return _BOUND[key]
+    py = getattr(control, "py_func", None)
+    if py is None:
+        raise TypeError(
+            f"a controller's control function must be numba-jitted (numba.njit), got {control!r}"
+        )
+    where = re.sub(r"\W", "_", f"{py.__module__}_{py.__qualname__}")
+    tag = f"{where}_{file_digest(inspect.getfile(py))}_{SOURCE_DIGEST}"
+    g = dict(globals())
+    g["_control"] = control
+    g["_control_scene"] = nb.njit(cache=True, nogil=True, inline="always")(
+        renamed(_control_scene, f"_control_scene_{tag}", g)
+    )
+    g["_scene_step"] = nb.njit(**_KERNEL_FLAGS)(renamed(_scene_step, f"_scene_step_{tag}", g))
+    kernels = Kernels(
+        serial=nb.njit(**_KERNEL_FLAGS)(renamed(_step_impl, f"_step_serial_{tag}", g)),
+        parallel=nb.njit(parallel=True, **_KERNEL_FLAGS)(
+            renamed(_step_impl, f"_step_parallel_{tag}", g)
+        ),
+        control_rows=nb.njit(cache=True, nogil=True)(
+            renamed(_control_rows, f"_control_rows_{tag}", g)
+        ),
+        tag=tag,
+    )
+    _BOUND[key] = kernels
+    return kernels
