@@ -211,13 +211,13 @@ def main() -> int:
     mu_bar, kk, R = core.mu_bar, core.k, core.R
     hh = np.array(d.h)
     ka = np.asarray(k_a(mu_bar, d.r, hh, R), float)
-    kd = np.array([round(0.3 / core.h), round(0.2 / core.h)], dtype=np.int64)
+    kd = np.array([round(0.3 / core.hold), round(0.2 / core.hold)], dtype=np.int64)
     xi = np.array([-0.2, 0.0])
     uo = mu_bar[None, :, None] * actions[0].reshape(B, 2, 2).astype(np.float64) / np.sqrt(2)
 
     def run_base():
         for s in range(a.steps):
-            baseline_kernel(q, v, hist, core.ptr + s * S, qm, state, uo, S, core.h, mu_bar, kk,
+            baseline_kernel(q, v, hist, core.ptr + s * S, qm, state, uo, S, core.hold, mu_bar, kk,
                             R, d.r, hh, ka, kd, 0.5, xi)  # fmt: skip
 
     run_base()

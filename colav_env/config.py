@@ -176,7 +176,7 @@ class EnvConfig:
             for i, a in enumerate(self.agents)
         )
         object.__setattr__(self, "agents", agents)
-        h = self.h
+        h = self.hold
         for i, a in enumerate(agents):
             if a.k * h > 1.0:
                 raise ValueError(
@@ -203,7 +203,14 @@ class EnvConfig:
 
     @property
     def h(self) -> float:
-        """Physics substep dt / substeps [s]."""
+        raise AttributeError(
+            "EnvConfig.h is now EnvConfig.hold (the zero-order hold dt / substeps); h_i is the "
+            "design's full-avoidance radius"
+        )
+
+    @property
+    def hold(self) -> float:
+        """The physics substep, i.e. the zero-order hold of the control: dt / substeps [s]."""
         return self.dt / self.substeps
 
     @property

@@ -33,13 +33,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from colav_env import paper
-from colav_env import step as K
 from colav_env.config import EnvConfig
 from colav_env.controller import Controller, damped_controller
 from colav_env.rng import draw_uniforms, seed_states
 from colav_env.scenarios import reset_random_kernel
 from colav_env.sensing import NotCompilable, SensingContext, compile_sensing, pack_terms
 from colav_env.sensing_terms import measure_kernel
+from colav_env.step import (
+    BASE_INFO,
+    BOUND_RTOL,
+    DIAG_COLUMNS,
+    Control,
+    Out,
+    Params,
+    Sensing,
+    State,
+    begin_rows,
+    finish_rows,
+    kernels_for,
+    monitor_rows,
+    observations_rows,
+    scratch,
+)
 
 __all__ = ["BatchedCore", "StepOutput", "obs_dim", "MAX_COORDINATE"]
 
@@ -84,7 +99,8 @@ class BatchedCore:
         self.B = B = int(n_scenes)
         self.N = N = config.n_agents
         self.n = n = config.n_dof
-        self.h = config.h
+        #: the zero-order hold (physics substep) dt / substeps [s]
+        self.hold = config.hold
         self.substeps = config.substeps
         agents = config.agents
         self.mu_bar = np.array([a.mu_bar for a in agents])
@@ -94,7 +110,7 @@ class BatchedCore:
         self.delta = np.array(config.delta)
         self.models = [a.sensing for a in agents]
         self.n_uniform = [m.n_uniform(n) for m in self.models]
-        self.H = 1 + max(m.history_substeps(self.h) for m in self.models)
+        self.H = 1 + max(m.history_substeps(self.hold) for m in self.models)
         self.r_star = config.r_star
 
         self.q = np.zeros((B, N, n))
@@ -108,7 +124,7 @@ class BatchedCore:
         self.min_dist = np.full(B, np.finfo(float).max)  # finite (the kernels assume it)
         self.rng_state = seed_states([None] * B)
         try:
-            progs = [compile_sensing(m, n, self.h) for m in self.models]
+            progs = [compile_sensing(m, n, self.hold) for m in self.models]
             self._terms = pack_terms(progs, n)
         except NotCompilable:
             self._terms = None  # a user-defined model: its error runs in Python
@@ -117,9 +133,9 @@ class BatchedCore:
         #: (B, N, len(step.DIAG_COLUMNS)) per-agent diagnostics of the last step, from the
         #: kernel itself (:data:`colav_env.step.DIAG_COLUMNS`): the largest measurement
         #: error, speed, applied control and measured distance over its substeps
-        self.diagnostics = np.zeros((B, N, len(K.DIAG_COLUMNS)))
+        self.diagnostics = np.zeros((B, N, len(DIAG_COLUMNS)))
         #: declared Δ_i with the run-time check's tolerance (``step.BOUND_RTOL``)
-        self._bound = self.delta * (1.0 + K.BOUND_RTOL)
+        self._bound = self.delta * (1.0 + BOUND_RTOL)
         self._warned_bound = False
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
@@ -139,29 +155,29 @@ class BatchedCore:
                 f"controller {controller.name!r} has parameters for "
                 f"{controller.params.shape[0]} agents, the env has {self.N}"
             )
-        kernels = K.kernels_for(controller.control)  # compiles (or loads) before any change
+        kernels = kernels_for(controller.control)  # compiles (or loads) before any change
         self.controller = controller
         self._kernels = kernels
         B, N, n, C = self.B, self.N, self.n, len(controller.info_keys)
         cfg = self.config
-        self._ctl = K.Control(controller.params, controller.reduce_array)
-        self._par = K.Params(
-            self.mu_bar, self.R, self._w, int(self.substeps), float(self.h), float(self.r_star),
+        self._ctl = Control(controller.params, controller.reduce_array)
+        self._par = Params(
+            self.mu_bar, self.R, self._w, int(self.substeps), float(self.hold), float(self.r_star),
             float(self.r), float(cfg.goal_tolerance), float(cfg.speed_tolerance),
             bool(cfg.terminate_on_success), int(cfg.max_cycles),
         )  # fmt: skip
-        self._out = K.Out(
+        self._out = Out(
             np.zeros((B, N, obs_dim(n, N)), dtype=np.float32), np.zeros((B, N)),
             np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.bool_),
-            np.zeros((B, N, len(K.BASE_INFO) + C)), self.diagnostics,
+            np.zeros((B, N, len(BASE_INFO) + C)), self.diagnostics,
         )  # fmt: skip
-        self._sc = K.scratch(B, N, n, C)
+        self._sc = scratch(B, N, n, C)
 
     @property
     def info_keys(self) -> tuple[str, ...]:
         """The info keys of every step: :data:`colav_env.step.BASE_INFO` and the
         controller's."""
-        return K.BASE_INFO + self.controller.info_keys
+        return BASE_INFO + self.controller.info_keys
 
     @property
     def r(self) -> float:
@@ -191,7 +207,7 @@ class BatchedCore:
                 v_other=v[:, j],
                 past_other=lambda k, j=j: self.hist[idx, (hist_ptr - k) % self.H, j],
                 uniform=uniforms[:, off : off + k_u],
-                h=self.h,
+                h=self.hold,
             )
             off += k_u
             d = np.asarray(model.error(ctx), dtype=float)
@@ -342,16 +358,16 @@ class BatchedCore:
         dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
         return dist[:, None] <= self.R[None, :]
 
-    def _state(self) -> K.State:
-        return K.State(self.q, self.v, self.goal, self.hist, self.q_meas, self.err_norm, self.t,
+    def _state(self) -> State:
+        return State(self.q, self.v, self.goal, self.hist, self.q_meas, self.err_norm, self.t,
                        self.min_dist, self.rng_state)  # fmt: skip
 
-    def _sensing(self) -> K.Sensing:
+    def _sensing(self) -> Sensing:
         if self._terms is None:  # a Python model: the terms are unused
             types, coef, kdel, fpar = pack_terms([[] for _ in range(self.N)], self.n)
         else:
             types, coef, kdel, fpar = self._terms
-        return K.Sensing(types, coef, kdel, fpar, self._bound)
+        return Sensing(types, coef, kdel, fpar, self._bound)
 
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
@@ -366,14 +382,14 @@ class BatchedCore:
             self.ptr = (self.ptr + self.substeps) % self.H
             return self._outputs()
         # a sensing model in Python: the same pieces, its measurement taken in between
-        K.begin_rows(st, actions, self._par, self._out, self._sc)
+        begin_rows(st, actions, self._par, self._out, self._sc)
         U = self._draw(range(self.B), self.substeps)
         for s in range(self.substeps):
             self.ptr = (self.ptr + 1) % self.H
             self._kernels.control_rows(self.ptr, st, self._par, self._ctl, self._out, self._sc)
             self._measure(slice(None), U[s])
-            K.monitor_rows(st, sens, self._par, self._out, self._sc)
-        K.finish_rows(st, actions, self._par, self._ctl, self._out, self._sc)
+            monitor_rows(st, sens, self._par, self._out, self._sc)
+        finish_rows(st, actions, self._par, self._ctl, self._out, self._sc)
         return self._outputs()
 
     def _outputs(self) -> StepOutput:
@@ -391,7 +407,7 @@ class BatchedCore:
             )
         out = self._out
         info_arr = out.info.copy()
-        col = K.BASE_INFO.index("sensing_bound_exceeded")
+        col = BASE_INFO.index("sensing_bound_exceeded")
         if not self._warned_bound and info_arr[:, :, col].any():
             self._warned_bound = True
             b, i = np.argwhere(info_arr[:, :, col] > 0)[0]
@@ -433,7 +449,7 @@ class BatchedCore:
     def observations(self) -> np.ndarray:
         """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""
         obs = np.empty((self.B, self.N, obs_dim(self.n, self.N)), dtype=np.float32)
-        K.observations_rows(self.q, self.v, self.goal, self.q_meas, self.R, obs)
+        observations_rows(self.q, self.v, self.goal, self.q_meas, self.R, obs)
         return obs
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:

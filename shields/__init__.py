@@ -13,7 +13,7 @@ TorchRL env :func:`shields.torchrl.make_env`).
 from __future__ import annotations
 
 from shields import law
-from shields.design import Design, InfeasibleDesignError, design
+from shields.conditions import Design, InfeasibleDesignError, design
 from shields.shield import (
     SHIELD_INFO_KEYS,
     AvoidanceShield,

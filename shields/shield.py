@@ -15,7 +15,7 @@ from colav_env.config import EnvConfig
 from colav_env.controller import Controller, damped_controller
 from colav_env.core import BatchedCore
 from colav_env.env import ColavParallelEnv
-from shields.design import Design, InfeasibleDesignError, design
+from shields.conditions import Design, InfeasibleDesignError, design
 from shields.law import (
     CONTROLLER_INFO,
     CONTROLLER_REDUCE,
@@ -117,7 +117,7 @@ def design_for(env_or_config, **kwargs) -> Design:
         ``hold`` — 0 for the paper's continuous-time design —, ``speed_margin``)
     """
     cfg = _config_of(env_or_config)
-    kwargs.setdefault("hold", cfg.h)
+    kwargs.setdefault("hold", cfg.hold)
     kwargs.setdefault("speed_margin", DEFAULT_SPEED_MARGIN)
     return _cached_design(
         tuple(a.mu for a in cfg.agents),
@@ -156,7 +156,7 @@ def hypothesis_problems(
     reset.)
     """
     out = []
-    h = config.h
+    h = config.hold
     if h > d.hold * (1 + 1e-12):
         out.append(
             f"the env's hold h = dt/substeps = {h:.6g} s exceeds the hold the design was "

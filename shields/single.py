@@ -23,7 +23,7 @@ from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.env import validate_actions
 from colav_env.paper import goal_seeking_action
-from shields.design import InfeasibleDesignError
+from shields.conditions import InfeasibleDesignError
 from shields.shield import design_for, hypothesis_problems, install
 
 __all__ = [

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from colav_env import torchrl as _front
-from shields.design import Design
+from shields.conditions import Design
 from shields.shield import AvoidanceShield
 
 __all__ = ["make_env", "env_factory"]

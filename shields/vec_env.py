@@ -9,7 +9,7 @@ from typing import Any
 from colav_env.config import EnvConfig, make_config
 from colav_env.vec_env import ColavVecEnv
 from colav_env.vec_env import make_vec_env as _make_vec_env
-from shields.design import Design
+from shields.conditions import Design
 from shields.shield import checked_controller
 
 __all__ = ["make_vec_env"]

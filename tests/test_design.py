@@ -1,4 +1,5 @@
-"""Tests for shields.design: Theorem 4.1's design conditions (9)-(10) and the paper's numbers.
+"""Tests for shields.conditions: Theorem 4.1's design conditions (9)-(10), their solver
+``shields.design`` and the paper's numbers.
 
 Equation-level tier: (10) is re-derived here from Lemma 4.1's bound (6) by numerically
 integrating the proof's integral lower bound, independently of the module's closed form; the
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from shields.design import (
+from shields.conditions import (
     OBJECTIVE_MINIMAX,
     Design,
     InfeasibleDesignError,
@@ -27,8 +28,17 @@ from shields.design import (
     design,
 )
 
-# the module, not the function `shields.design` that the package re-exports under its name
-sd = importlib.import_module("shields.design")
+# the module (shields.design is the solver function; the module has its own name)
+sd = importlib.import_module("shields.conditions")
+
+
+def test_the_solver_function_and_its_module_have_different_names():
+    import shields
+
+    assert callable(shields.design) and shields.design is sd.design
+    assert sd.__name__ == "shields.conditions" and sd.__name__ != "shields.design"
+
+
 REPO = Path(__file__).resolve().parents[1]
 
 # Sec. V of the paper.
@@ -370,13 +380,13 @@ def test_malformed_inputs_raise_value_error_with_the_values(kwargs, message):
 
 
 # ---------------------------------------------------------------------------------------------
-# CLI: python -m shields.design
+# CLI: python -m shields.conditions
 # ---------------------------------------------------------------------------------------------
 
 
 def run_cli(*args):
     return subprocess.run(
-        [sys.executable, "-m", "shields.design", *args],
+        [sys.executable, "-m", "shields.conditions", *args],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -385,7 +395,7 @@ def run_cli(*args):
 
 
 def error_lines(stderr: str):
-    """Non-empty stderr lines (the CLI lives in ``shields/design/__main__.py`` so runpy
+    """Non-empty stderr lines (the CLI lives in ``shields/conditions/__main__.py`` so runpy
     has no warning to print)."""
     return [ln for ln in stderr.splitlines() if ln.strip()]
 

@@ -187,7 +187,7 @@ def test_default_controller_matches_discrete_closed_form():
     for _ in range(steps):
         env.step({"agent_0": a[0], "agent_1": a[1]})
     m = steps * cfg.substeps
-    h = cfg.h
+    h = cfg.hold
     v_expected = u_o / k * (1 - (1 - k * h) ** m)
     np.testing.assert_allclose(env.core.v[0], v_expected, rtol=1e-12, atol=1e-12)
     # and close to the continuous-time solution u^o/k (1 - e^{-kt}) for small h

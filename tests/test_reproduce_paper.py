@@ -12,7 +12,7 @@ from PIL import Image
 
 import shields
 from colav_env import colav_v0
-from shields.design import OBJECTIVE_MINIMAX
+from shields.conditions import OBJECTIVE_MINIMAX
 from train import reproduce_paper as rp
 from train.policies import goal_policy
 

@@ -14,8 +14,8 @@ from colav_env.core import BatchedCore
 from colav_env.hold import hold_min_rows
 from colav_env.sensing import TangentAdversary, UniformNoise, paper_sensing
 from shields import AvoidanceShield, InfeasibleDesignError, design, design_for, install
-from shields.design import condition_10_slack
-from shields.design.sampled import (
+from shields.conditions import condition_10_slack
+from shields.conditions.sampled import (
     bound_continuous,
     bound_hold,
     certified_slack,
@@ -176,7 +176,7 @@ def test_design_refuses_k_h_above_one_and_coarse_holds():
 
 
 def test_cli_takes_the_hold(capsys):
-    from shields.design import main
+    from shields.conditions import main
 
     assert main(["--hold", "0.005", "--speed-margin", "0.01", "--json"]) == 0
     import json

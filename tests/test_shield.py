@@ -623,7 +623,7 @@ def test_objective_is_switched_off_inside_h():
     # v after the first step differs by 2 μ̄_i a h Σ (1 − k h)^m over its substeps
     dv = np.linalg.norm(plain[0][2][0, 2:] - plain[1][2][0, 2:], axis=-1)
     env = make_env(CASES["paper"])
-    k, h, S = env.core.k, env.config.h, env.config.substeps
+    k, h, S = env.core.k, env.config.hold, env.config.substeps
     expected = 2 * env.core.mu_bar * h * np.array([sum((1 - ki * h) ** m for m in range(S))
                                                     for ki in k])  # fmt: skip
     np.testing.assert_allclose(dv, expected, rtol=1e-9)

@@ -220,7 +220,7 @@ def simulate(
     # The paper's design is continuous-time (hold 0) and no hold > 0 is covered by its
     # certificate (docs/sampled_data.md): it runs outside the sampled-data theorem, and
     # episode_record says so ("certified_at_this_hold"). Any other design is strict.
-    strict = not (design.hold == 0.0 and design.covers_hold(base.unwrapped.config.h))
+    strict = not (design.hold == 0.0 and design.covers_hold(base.unwrapped.config.hold))
     if not strict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

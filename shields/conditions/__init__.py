@@ -34,7 +34,7 @@ interval [θ_min, θ_max): the solver decides feasibility at θ_max and bisects 
 last bit — an exact search, never a grid.
 
 **Sampled data.** ``design(..., hold=h)`` replaces (10) by the sampled-data condition (S1) of
-``docs/sampled_data.md`` (:mod:`shields.design.sampled`): the law evaluated every h seconds
+``docs/sampled_data.md`` (:mod:`shields.conditions.sampled`): the law evaluated every h seconds
 and held in between keeps the true distance > r + ε at all times. ``speed_margin`` asks the
 worst-case separating speed at r_ε to exceed a margin [m/s].
 
@@ -55,7 +55,7 @@ the minimal θ are (0.62493, 0.65980) rad and r̄ = (3.8023, 3.8839) m. The pape
 r̄ = (3.81, 3.88) = ((0.63 + 1), (0.66 + 1)) · 2.34 computed from the rounded θ.
 ``design(..., theta_step=0.01)`` reproduces that reporting convention exactly.
 
-Run ``python -m shields.design --help`` for the command-line front end.
+Run ``python -m shields.conditions --help`` for the command-line front end.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
-from shields.design.sampled import certified_slack, minimal_window
+from shields.conditions.sampled import certified_slack, minimal_window
 
 __all__ = [
     "Design",
@@ -167,7 +167,7 @@ def _theta_min_rows(
     no θ in (0, asin(√(r_ε² − Δ²)/r_ε)) does.
 
     The condition is "the certified lower bound on β_ij/(μ̄_i ‖q_ij‖) at the first contact
-    with r_ε exceeds ``target``" (:func:`shields.design.sampled.certified_slack`): for
+    with r_ε exceeds ``target``" (:func:`shields.conditions.sampled.certified_slack`): for
     ``hold == 0`` that is (6) > target, i.e. (10) when target = 0; for ``hold > 0`` the
     sampled-data bound (S1) of ``docs/sampled_data.md``. Both are non-decreasing in θ, so
     the search is exact (feasibility decided at the upper end of the θ interval, then
@@ -692,7 +692,7 @@ def lemma_slack(
     hold: float,
 ) -> Array:  # fmt: skip
     """Certified lower bound on β_ij(t_f)/(μ̄_i ‖q_ij(t_f)‖) [s] at the first contact with
-    r_ε, for θ_i at ``hold`` (:func:`shields.design.sampled.certified_slack`; at hold 0 the
+    r_ε, for θ_i at ``hold`` (:func:`shields.conditions.sampled.certified_slack`; at hold 0 the
     bound (6) over μ̄_i ‖q_ij‖). Broadcasts; μ̄_i times it is the worst-case separating speed.
     """
     theta, r_eps, k, delta = (np.asarray(x, dtype=float) for x in (theta, r_eps, k, delta))
@@ -869,7 +869,7 @@ def _format_table(d: Design) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m shields.design",
+        prog="python -m shields.conditions",
         description="Solve Theorem 4.1's conditions (9)-(10) for the avoidance radius r, theta_i "
         "and the conflict radii r_bar_i. Defaults are the paper's Sec. V example.",
     )
