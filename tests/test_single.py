@@ -4,6 +4,7 @@ aggressive learner, bad actions, rendering and an SB3 smoke run."""
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 import sys
 import warnings
@@ -13,14 +14,16 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from colav_env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, colav_v0
+import colav_env
+import shields
+from colav_env import BASE_INFO_KEYS, colav_v0
 from colav_env.config import make_config
 from colav_env.sensing import Exact
-from colav_env.single import GYMNASIUM_ID, ColavSingleEnv, register_gymnasium
-from shields import AvoidanceShield, InfeasibleDesignError, design_for
+from shields import SHIELD_INFO_KEYS, AvoidanceShield, InfeasibleDesignError, design_for
+from shields.single import GYMNASIUM_ID, ColavSingleEnv, register_gymnasium
 from train.policies import aggressive_policy, goal_policy
 
-register_gymnasium()  # idempotent; colav_env/__init__.py calls it on import as well
+register_gymnasium()  # idempotent; shields/__init__.py calls it on import as well
 
 
 def snapshot(env: ColavSingleEnv) -> tuple:
@@ -47,16 +50,42 @@ def test_check_env_passes_without_warnings(kwargs):
     env.close()
 
 
-def test_make_after_import_colav_env_alone():
+def test_make_after_import_shields_alone():
     code = (
-        "import gymnasium, colav_env\n"
+        "import gymnasium, shields\n"
         f"env = gymnasium.make({GYMNASIUM_ID!r})\n"
         "obs, info = env.reset(seed=0)\n"
-        "print(type(env.unwrapped).__name__, obs.shape)\n"
+        "print(type(env.unwrapped).__module__, type(env.unwrapped).__name__, obs.shape)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["ColavSingleEnv", "(9,)"]
+    assert out.stdout.split() == ["shields.single", "ColavSingleEnv", "(9,)"]
+    assert gymnasium.spec(GYMNASIUM_ID).entry_point == "shields.single:ColavSingleEnv"
+    assert shields.ColavSingleEnv is ColavSingleEnv
+
+
+def test_the_old_colav_env_single_names_raise_naming_the_new_ones():
+    """The single-agent env moved to shields.single (colav_env never imports shields)."""
+    code = (
+        "import sys\n"
+        "try:\n"
+        "    import colav_env.single\n"
+        "except ImportError as exc:\n"
+        "    print(exc)\n"
+        "print('shields' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "shields.single" in out.stdout
+    assert out.stdout.split()[-1] == "False"  # importing colav_env did not import shields
+    with pytest.raises(ImportError, match=r"shields\.single"):
+        importlib.import_module("colav_env.single")
+    with pytest.raises(AttributeError, match=r"shields\.ColavSingleEnv"):
+        colav_env.ColavSingleEnv  # noqa: B018
+    with pytest.raises(AttributeError, match=r"shields\.register_gymnasium"):
+        colav_env.register_gymnasium  # noqa: B018
+    with pytest.raises(AttributeError, match=r"shields\.SHIELD_INFO_KEYS"):
+        colav_env.SHIELD_INFO_KEYS  # noqa: B018
 
 
 def test_make_passes_options_and_the_env_truncates_itself():
@@ -100,6 +129,22 @@ def test_constructor_checks():
         ColavSingleEnv(partner_policy=goal_policy, partner_kp=4.0)
     with pytest.raises(ValueError, match="partner_kp"):
         ColavSingleEnv(partner_kp=-1.0)
+    with pytest.raises(ValueError, match="agent_1 always runs the avoidance law"):
+        ColavSingleEnv(shielded=("agent_0",))  # the partner left out
+    with pytest.raises(ValueError, match="shielded must be a sequence of names"):
+        ColavSingleEnv(shielded=("agent_2", "agent_1"))
+    with pytest.raises(ValueError, match="shielded must be a sequence of names"):
+        ColavSingleEnv(shielded="agent_1")
+
+
+def test_shield_learner_is_now_shielded():
+    with pytest.raises(TypeError, match=r"shielded=\('agent_1',\)"):
+        ColavSingleEnv(shield_learner=False)
+    assert ColavSingleEnv().shield_learner is True
+    assert ColavSingleEnv(shielded=("agent_0", "agent_1")).shield_learner is True
+    with pytest.warns(UserWarning, match="Remark 4.2"):
+        env = ColavSingleEnv(learner=1, shielded=("agent_0",))
+    assert env.shield_learner is False
 
 
 # ---------------------------------------------------------------------- determinism
@@ -211,7 +256,7 @@ def test_unshielded_learner_warns_and_can_violate_the_region():
     """Remark 4.2: the shielded partner alone does not keep out a faster pursuer — the
     guarantee above comes from shielding both."""
     with pytest.warns(UserWarning, match="Remark 4.2"):
-        env = ColavSingleEnv(learner=1, shield_learner=False)  # agent_1 is the faster
+        env = ColavSingleEnv(learner=1, shielded=("agent_0",))  # agent_1 is the faster
     min_dists = [aggressive_episode(env, seed)[0] for seed in range(3)]
     assert min(min_dists) <= env.design.r
 
@@ -219,7 +264,7 @@ def test_unshielded_learner_warns_and_can_violate_the_region():
 def test_strict_still_raises_other_hypotheses_with_an_unshielded_learner():
     exact = design_for(make_config(sensing=(Exact(), Exact())))  # designed for Delta = 0
     with pytest.raises(InfeasibleDesignError, match="Delta_0"):
-        ColavSingleEnv(shield_learner=False, design=exact)
+        ColavSingleEnv(shielded=("agent_1",), design=exact)
 
 
 # ---------------------------------------------------------------------- bad actions

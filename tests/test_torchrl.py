@@ -16,14 +16,25 @@ import pytest
 import torch
 from torchrl.envs import check_env_specs
 
-from colav_env import BASE_INFO_KEYS, SHIELD_INFO_KEYS, colav_v0
-from colav_env.torchrl import GROUP, info_keys, make_env, rollout_metrics
-from shields import AvoidanceShield
+import shields
+import shields.torchrl
+from colav_env import BASE_INFO_KEYS, colav_v0
+from colav_env.torchrl import GROUP, env_factory, info_keys, make_env, rollout_metrics
+from shields import SHIELD_INFO_KEYS, AvoidanceShield, design_for
 from train import torchrl_mappo as tm
 from train.policies import aggressive_policy
 
 REPO = Path(__file__).resolve().parents[1]
 SHIELD = pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
+
+
+def make(shield: bool, **kw):
+    """The plain TorchRL env of colav_env, or the shielded one of shields.torchrl."""
+    return shields.torchrl.make_env(**kw) if shield else make_env(**kw)
+
+
+def keys(shield: bool) -> tuple[str, ...]:
+    return BASE_INFO_KEYS + (SHIELD_INFO_KEYS if shield else ())
 
 
 def scripted(policy):
@@ -40,18 +51,22 @@ def scripted(policy):
 # ------------------------------------------------------------------ specs
 @SHIELD
 def test_check_env_specs_passes(shield):
-    env = make_env(shield=shield, seed=0, max_cycles=20)
+    env = make(shield, seed=0, max_cycles=20)
     check_env_specs(env, seed=0)  # raises AssertionError on any spec / rollout mismatch
     spec = env.observation_spec
-    assert set(spec[GROUP, "info"].keys()) == set(info_keys(shield))
+    assert info_keys(env) == keys(shield)
+    assert set(spec[GROUP, "info"].keys()) == set(info_keys(env))
     assert spec["state"].shape == (12,)
     assert spec[GROUP, "observation"].shape == (2, 9)
     assert env.full_action_spec[GROUP, "action"].shape == (2, 2)
 
 
 def test_info_keys_follow_the_env():
-    assert info_keys(False) == BASE_INFO_KEYS
-    assert set(info_keys(True)) == set(BASE_INFO_KEYS) | set(SHIELD_INFO_KEYS)
+    assert info_keys(make_env(seed=0)) == BASE_INFO_KEYS
+    assert info_keys(shields.torchrl.make_env(seed=0)) == BASE_INFO_KEYS + SHIELD_INFO_KEYS
+    assert set(info_keys(make_env(wrap=AvoidanceShield, seed=0))) == set(BASE_INFO_KEYS) | set(
+        SHIELD_INFO_KEYS
+    )
     assert {"cost", "min_distance"} <= set(BASE_INFO_KEYS)
     assert set(SHIELD_INFO_KEYS) == {"shield_active", "avoidance", "in_conflict"}
 
@@ -59,13 +74,13 @@ def test_info_keys_follow_the_env():
 # ------------------------------------------------------------------ rollouts
 @SHIELD
 def test_rollout_carries_numeric_infos_across_resets(shield):
-    env = make_env(shield=shield, seed=1, max_cycles=15)
+    env = make(shield, seed=1, max_cycles=15)
     td = env.rollout(40, break_when_any_done=False)  # two truncations and resets inside
     assert td["next", "done"].sum() >= 2
     for where in (td, td["next"]):  # at reset/step (root) and after each step ("next")
         info = where[GROUP, "info"]
-        assert set(info.keys()) == set(info_keys(shield))
-        for key in info_keys(shield):
+        assert set(info.keys()) == set(keys(shield))
+        for key in keys(shield):
             value = info[key]
             assert value.dtype == torch.float32 and value.shape == (40, 2), key
             assert torch.isfinite(value).all(), key
@@ -78,7 +93,7 @@ def test_rollout_carries_numeric_infos_across_resets(shield):
 
 @SHIELD
 def test_rollout_matches_the_pettingzoo_env_step_for_step(shield):
-    env = make_env(shield=shield, seed=3, max_cycles=25)
+    env = make(shield, seed=3, max_cycles=25)
     td = env.rollout(25, auto_reset=False, tensordict=env.reset())
 
     pz = colav_v0.parallel_env(max_cycles=25)
@@ -91,7 +106,7 @@ def test_rollout_matches_the_pettingzoo_env_step_for_step(shield):
         obs, rewards, _, _, infos = pz.step(actions)
         for i, agent in enumerate(pz.possible_agents):
             got = td["next", GROUP, "info"][t, i]
-            for key in info_keys(shield):
+            for key in keys(shield):
                 assert got[key].item() == pytest.approx(infos[agent][key], rel=1e-6, abs=1e-6)
             assert td["next", GROUP, "reward"][t, i, 0].item() == pytest.approx(
                 rewards[agent], rel=1e-6, abs=1e-6
@@ -103,25 +118,57 @@ def test_rollout_matches_the_pettingzoo_env_step_for_step(shield):
 
 def test_shield_prevents_the_head_on_collision_through_torchrl():
     # Sec. V's head-on swap under the aggressive policy: a collision without the shield
-    plain = make_env(shield=False, seed=0, scenario="paper", max_cycles=200)
+    plain = make_env(seed=0, scenario="paper", max_cycles=200)
     td = plain.rollout(200, scripted(aggressive_policy))
     m = rollout_metrics(td)
     assert td["next", "terminated"][-1].item() and m["collision_rate"] == 1.0
     assert m["min_distance"] <= plain._env.unwrapped.config.r_star
 
-    shielded = make_env(shield=True, seed=0, scenario="paper", max_cycles=200)
+    shielded = shields.torchrl.make_env(seed=0, scenario="paper", max_cycles=200)
     td = shielded.rollout(200, scripted(aggressive_policy))
     m = rollout_metrics(td)
     info = td["next", GROUP, "info"]
     assert td.shape == (200,) and info["collision"].max() == 0 and m["cost"] == 0
+    assert shields.design_of(shielded._env) is shielded._env.design
     assert m["min_distance"] > shielded._env.design.r
     assert info["shield_active"].max() > 0 and info["in_conflict"].max() == 1
     assert 0 <= info["avoidance"].min() and info["avoidance"].max() <= 1
 
 
-def test_make_env_rejects_a_design_without_shield():
-    with pytest.raises(ValueError, match="shield=False"):
-        make_env(shield=False, design=object())
+@pytest.mark.parametrize(
+    "moved", [{"shield": False}, {"shield": True}, {"design": object()}, {"strict": False}]
+)
+def test_plain_make_env_refuses_the_shield_options_naming_shields(moved):
+    """colav_env never imports shields: the shielded TorchRL env is shields.torchrl.make_env
+    (a design without a shield was a ValueError; every shield option now names the move)."""
+    (name,) = moved
+    with pytest.raises(TypeError, match=rf"{name}=.*shields\.torchrl\.make_env"):
+        make_env(seed=0, **moved)
+    with pytest.raises(TypeError, match=rf"{name}=.*shields\.torchrl\.make_env"):
+        env_factory(seed=0, **moved)()
+
+
+def test_shielded_make_env_takes_the_design_and_the_shielded_agents():
+    d = design_for(colav_v0.parallel_env(max_cycles=30), speed_margin=0.05)
+    env = shields.torchrl.make_env(design=d, seed=0, max_cycles=30)
+    assert shields.design_of(env._env) is d and env._env.strict is True
+    assert shields.design_of(make_env(seed=0)._env) is None
+    # the factory builds the same env, fresh each call (for SerialEnv / ParallelEnv)
+    factory = shields.torchrl.env_factory(design=d, seed=0, max_cycles=30)
+    a, b = factory(), factory()
+    assert a is not b and shields.design_of(a._env) is d and shields.design_of(b._env) is d
+    act = scripted(aggressive_policy)  # deterministic: the rollouts differ only if the envs do
+    assert (a.rollout(5, act)["next", "state"] == env.rollout(5, act)["next", "state"]).all()
+    # shielded= names agents; leaving one out is outside the theorem (strict raises)
+    with pytest.raises(shields.InfeasibleDesignError, match="Remark 4.2"):
+        shields.torchrl.make_env(shielded=("agent_1",), seed=0)
+    with pytest.warns(UserWarning, match="Remark 4.2"):
+        one = shields.torchrl.make_env(
+            shielded=("agent_1",), strict=False, seed=0, scenario="paper", max_cycles=200
+        )
+    assert one._env.shielded_agents == ("agent_1",)
+    info = one.rollout(200, scripted(aggressive_policy))["next", GROUP, "info"]
+    assert info["shield_active"][:, 0].max() == 0 and info["shield_active"][:, 1].max() > 0
 
 
 # ------------------------------------------------------------------ MAPPO / IPPO
@@ -164,7 +211,7 @@ def test_mappo_cli_trains_and_saves(tmp_path):
         assert np.isfinite(row["reward"]) and np.isfinite(row["loss_critic"])
         assert 0 <= row["shield_active"] <= 1
     # the saved actor loads into a freshly built one and acts in the action box
-    env = make_env(shield=True, seed=0, max_cycles=40)
+    env = shields.torchrl.make_env(seed=0, max_cycles=40)
     actor = tm.make_actor(env, hidden=16)
     actor.load_state_dict(torch.load(out / "policy.pt"))
     with torch.no_grad():
@@ -190,7 +237,7 @@ def test_ippo_without_shield_is_deterministic_per_seed(tmp_path):
 
 
 def test_mappo_critic_reads_the_state_and_ippo_the_observation():
-    env = make_env(shield=False, seed=0, max_cycles=10)
+    env = make_env(seed=0, max_cycles=10)
     assert tm.make_critic(env, 8, ippo=False).in_keys == ["state"]
     assert tm.make_critic(env, 8, ippo=True).in_keys == [(GROUP, "observation")]
     td = env.reset()

@@ -1,14 +1,15 @@
 """The SB3 VecEnv over the batched core: equality with the PettingZoo env, auto-reset,
-truncation flags, seeding, and the SuperSuit path."""
+truncation flags, seeding, the shielded VecEnv of shields, and the SuperSuit path."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from colav_env import SHIELD_INFO_KEYS, colav_v0, make_vec_env
+import shields
+from colav_env import BASE_INFO_KEYS, colav_v0, make_vec_env
 from colav_env.sensing import Exact
-from shields import AvoidanceShield
+from shields import SHIELD_INFO_KEYS, AvoidanceShield, InfeasibleDesignError, design_for
 
 
 def pz_env(shield: bool, **kw):
@@ -16,10 +17,15 @@ def pz_env(shield: bool, **kw):
     return AvoidanceShield(env) if shield else env
 
 
+def vec_env(shield: bool, n_scenes: int, **kw):
+    """The plain VecEnv of colav_env, or the shielded one of shields."""
+    return shields.make_vec_env(n_scenes, **kw) if shield else make_vec_env(n_scenes, **kw)
+
+
 @pytest.mark.parametrize("shield", [False, True])
 def test_scene_b_replays_the_pettingzoo_env_seeded_seed_plus_b(shield):
     kw = {"max_cycles": 40}
-    venv = make_vec_env(3, shield=shield, seed=100, **kw)
+    venv = vec_env(shield, 3, seed=100, **kw)
     obs = venv.reset()
     b = 2
     env = pz_env(shield, **kw)
@@ -70,13 +76,68 @@ def test_truncation_and_termination_flags():
     assert infos[0]["collision"] == 1.0 and infos[0]["TimeLimit.truncated"] is False
 
 
-def test_info_keys_identical_at_reset_and_step():
-    venv = make_vec_env(2, shield=True, seed=0)
+@pytest.mark.parametrize("shield", [False, True])
+def test_info_keys_identical_at_reset_and_step(shield):
+    venv = vec_env(shield, 2, seed=0)
+    assert venv.info_keys == BASE_INFO_KEYS + (SHIELD_INFO_KEYS if shield else ())
     venv.reset()
     keys = set(venv.reset_infos[0])
-    assert set(SHIELD_INFO_KEYS) <= keys
+    assert keys == set(venv.info_keys)
+    assert (set(SHIELD_INFO_KEYS) <= keys) is shield
     _, _, _, infos = venv.step(np.zeros((4, 2), np.float32))
     assert set(infos[0]) == keys
+
+
+@pytest.mark.parametrize("moved", [{"shield": True}, {"shielded": None}, {"strict": False}])
+def test_plain_make_vec_env_refuses_the_shield_options_naming_shields(moved):
+    """colav_env never imports shields: the shielded VecEnv is shields.make_vec_env."""
+    (name,) = moved
+    with pytest.raises(TypeError, match=rf"{name}=.*shields\.make_vec_env"):
+        make_vec_env(2, seed=0, **moved)
+
+
+def test_design_of_the_shielded_vec_env():
+    """shields.design_of replaces the VecEnv's old ``.design`` attribute."""
+    plain = make_vec_env(2, seed=0)
+    assert shields.design_of(plain) is None
+    assert not hasattr(plain, "design")
+    venv = shields.make_vec_env(2, seed=0)
+    d = shields.design_of(venv)
+    assert d == design_for(venv.config)
+    assert venv.core.r == d.r and venv.core.start_clearance == max(d.r_bar)
+    assert not hasattr(venv, "design")
+    # a given design is the one that runs
+    other = design_for(venv.config, speed_margin=0.05)
+    assert other != d
+    assert shields.design_of(shields.make_vec_env(2, other, seed=0)) is other
+    assert shields.design_of(shields.make_vec_env(2, design=other, seed=0)) is other
+
+
+def test_shielded_names_the_agents_that_apply_the_law():
+    """shielded= names agents (None: all); only agent_1 shielded leaves agent_0's control
+    its damped objective, while agent_1 avoids."""
+    kw = {"seed": 0, "scenario": "paper", "max_cycles": 200, "sensing": (Exact(), Exact())}
+    with pytest.raises(InfeasibleDesignError, match="Remark 4.2"):
+        shields.make_vec_env(1, shielded=("agent_1",), **kw)  # strict: outside the theorem
+    with pytest.raises(TypeError, match="agent names"):
+        shields.make_vec_env(1, shielded=(False, True), strict=False, **kw)  # old bool tuples
+    with pytest.raises(ValueError, match="unknown agents"):
+        shields.make_vec_env(1, shielded=("agent_2",), strict=False, **kw)
+    with pytest.warns(UserWarning, match="Remark 4.2"):
+        one = shields.make_vec_env(1, shielded=("agent_1",), strict=False, **kw)
+    both = shields.make_vec_env(1, **kw)
+    push = np.full((2, 2), np.sqrt(0.5), np.float32) * [[1], [-1]]  # head-on, full authority
+    active = {}
+    for name, venv in (("one", one), ("both", both)):
+        venv.reset()  # the paper's start: (-8, -8) and (8, 8), goals swapped
+        active[name] = np.zeros(2)
+        for _ in range(200):
+            _, _, dones, infos = venv.step(push)
+            active[name] += [infos[0]["shield_active"], infos[1]["shield_active"]]
+            if dones[0]:
+                break
+    assert active["one"][0] == 0.0 and active["one"][1] > 0.0
+    assert (active["both"] > 0.0).all()
 
 
 def test_bad_actions_name_the_slot():
@@ -102,7 +163,7 @@ def test_ppo_seed_is_reproducible():
 
     params = []
     for _ in range(2):
-        venv = make_vec_env(2, shield=True, max_cycles=30)
+        venv = shields.make_vec_env(2, max_cycles=30)
         model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=3, device="cpu")
         model.learn(256)
         params.append(

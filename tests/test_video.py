@@ -13,8 +13,8 @@ import pytest
 
 from colav_env import colav_v0
 from colav_env.render import EpisodeVideo, record_episode, render_rgb, save_mp4, scene_of
-from colav_env.single import GYMNASIUM_ID, register_gymnasium
 from shields import AvoidanceShield
+from shields.single import GYMNASIUM_ID, register_gymnasium
 from train.policies import EpisodeRandomPolicy, goal_policy
 
 register_gymnasium()
@@ -230,6 +230,13 @@ def test_evaluate_records_its_first_episode_as_video(tmp_path):
     summary, res = evaluate(policy="goal", episodes=1, n_scenes=1, max_cycles=30, seed=7)
     video = record_video(tmp_path / "ep.mp4", policy="goal", seed=7, max_cycles=30)
     assert video.path.exists() and video.steps == int(res.length[0])
+    # with the same shielded agents too: the faster agent_1 unshielded collides early here
+    kw = {"policy": "aggressive", "seed": 8, "max_cycles": 200, "scenario": "paper"}
+    _, one = evaluate(episodes=1, n_scenes=1, shielded=("agent_0",), **kw)
+    _, both = evaluate(episodes=1, n_scenes=1, **kw)
+    assert one.collision[0] and one.length[0] < both.length[0] == 200
+    video = record_video(tmp_path / "one.mp4", shielded=("agent_0",), **kw)
+    assert video.terminated and video.steps == int(one.length[0])
     out = tmp_path / "cli.mp4"
     assert main(["--policy", "goal", "--episodes", "2", "--max-cycles", "20", "--no-progress",
                  "--video", str(out), "--figures", str(tmp_path / "fig")]) == 0  # fmt: skip
