@@ -440,8 +440,9 @@ def kernels_for(control) -> Kernels:
     of this module's substep loop, so numba inlines it and caches the result on disk under
     a name of its own: the controller's qualified name and the digests of its file and of
     the kernel sources. (Passed as a first-class function argument instead it is called
-    through a pointer, 8x slower per call, and a dispatcher-typed argument defeats the
-    on-disk cache; ``docs/architecture.md``.)
+    through a pointer and not inlined, 1.5x slower per call of the law, and a
+    dispatcher-typed argument misses the on-disk cache in every new process:
+    ``benchmarks/controller_carrier.py``, ``docs/architecture.md``.)
     """
     key = control
     if key in _BOUND:

@@ -100,3 +100,20 @@ def test_no_import_cycles():
     assert find_cycles({"a": {"b", "c"}, "b": {"c"}, "c": set()}) == []
     cycles = find_cycles(import_graph())
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_documented_controller_example_runs():
+    """docs/architecture.md's "A controller" example, run as written."""
+    import re
+
+    import numpy as np
+
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    scope: dict = {}
+    exec(compile(code, "docs/architecture.md", "exec"), scope)
+    env = scope["env"]
+    env.reset(options={"q": [[0.0, 0.0], [3.0, 0.0]]})
+    _, _, _, _, infos = env.step({a: np.array([1.0, 0.0]) for a in env.agents})
+    assert infos["agent_0"]["braking"] == 1.0  # 3 m < 4 m, detected: it brakes
+    assert env.info_keys[-1] == "braking" and env.core.controller.name == "brake"
