@@ -13,7 +13,10 @@ import pytest
 import torch
 from benchmarl.environments.common import TaskClass
 
+import shields
+from colav_env import BASE_INFO_KEYS
 from colav_env.torchrl import GROUP, info_keys
+from shields import SHIELD_INFO_KEYS
 from train.benchmarl_task import DEFAULT_CONFIG, Args, ColavTask, ColavTaskClass, run
 
 
@@ -27,11 +30,12 @@ def test_task_specs(member, shield):
     assert task.group_map(env) == {GROUP: ["agent_0", "agent_1"]}
     assert task.max_steps(env) == 20
     assert list(task.observation_spec(env)[GROUP].keys()) == ["observation"]
-    assert set(task.info_spec(env)[GROUP, "info"].keys()) == set(info_keys(shield))
+    assert info_keys(env) == BASE_INFO_KEYS + (SHIELD_INFO_KEYS if shield else ())
+    assert set(task.info_spec(env)[GROUP, "info"].keys()) == set(info_keys(env))
     assert task.state_spec(env)["state"].shape == (12,)
     assert task.action_spec(env)[GROUP, "action"].shape == (2, 2)
     assert task.action_mask_spec(env) is None
-    assert (env._env.unwrapped.shield is not None) is shield
+    assert (shields.design_of(env._env) is not None) is shield
     with pytest.raises(ValueError, match="continuous"):
         task.get_env_fun(num_envs=1, continuous_actions=False, seed=0, device="cpu")
 

@@ -409,17 +409,24 @@ def test_evaluation_labels_carry_every_option_that_changes_the_run(tmp_path):
     labels = {
         ev.run_label("goal", shield=True),
         ev.run_label("goal", shield=True, error_scale=2.0),
-        ev.run_label("goal", shield=True, unshielded_agent=1),
-        ev.run_label("goal", shield=True, unshielded_agent=0),
+        ev.run_label("goal", shield=True, shielded=("agent_0",)),
+        ev.run_label("goal", shield=True, shielded=("agent_1",)),
+        ev.run_label("goal", shield=True, shielded=()),
         ev.run_label("goal", shield=True, scenario="paper"),
         ev.run_label("goal", shield=True, max_cycles=100),
         ev.run_label("goal", shield=True, seed=3),
         ev.run_label("goal", shield=False),
     }
-    assert len(labels) == 8
+    assert len(labels) == 9
+    with pytest.raises(TypeError, match="unshielded_agent"):  # the old option: shielded= now
+        ev.run_label("goal", shield=True, unshielded_agent=1)
     md = tmp_path / "t.md"
     res = run("-m", "train.evaluate", "--policy", "goal", "--episodes", "2", "--error-scale",
-              "2.0", "--unshielded-agent", "1", "--no-progress", "--md", str(md))  # fmt: skip
+              "2.0", "--shielded", "agent_0", "--no-progress", "--md", str(md))  # fmt: skip
     assert res.returncode == 0, res.stderr
     row = md.read_text().splitlines()[2]
-    assert "errors 2×Δ" in row and "agent_1 unshielded" in row
+    assert "errors 2×Δ" in row and "(shielded: agent_0)" in row
+    # the old flag is gone (--shielded names the agents that apply the law)
+    res = run("-m", "train.evaluate", "--policy", "goal", "--episodes", "2",
+              "--unshielded-agent", "1", "--no-progress")  # fmt: skip
+    assert res.returncode == 2 and "unrecognized arguments: --unshielded-agent" in res.stderr

@@ -17,7 +17,7 @@ from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa:
 
 from colav_env import colav_v0  # noqa: E402
 from colav_env.config import make_config  # noqa: E402
-from shields import AvoidanceShield  # noqa: E402
+from shields import AvoidanceShield, design_of  # noqa: E402
 from tests.test_distributed import HEAD_RESOURCE, ray_head_on_loopback  # noqa: E402
 from train import evaluate as ev  # noqa: E402
 from train import rllib_ppo  # noqa: E402
@@ -68,8 +68,9 @@ def test_make_env_registers_the_shielded_env():
     env = rllib_ppo.make_env({"shield": True, "max_cycles": 7})
     assert isinstance(env, ParallelPettingZooEnv)
     base = env.par_env.unwrapped
-    assert base.shield is not None and base.config.max_cycles == 7
-    assert rllib_ppo.make_env({"shield": False}).par_env.unwrapped.shield is None
+    assert design_of(env.par_env) is not None and base.config.max_cycles == 7
+    assert design_of(base) is design_of(env.par_env)  # the controller the core runs
+    assert design_of(rllib_ppo.make_env({"shield": False}).par_env) is None
 
 
 def test_args_are_validated():
