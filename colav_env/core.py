@@ -236,7 +236,7 @@ class BatchedCore:
     def _draw_random_scenarios(self, scenes: np.ndarray, q: np.ndarray, goal: np.ndarray):
         """Starts and goals whose straight paths cross at a common point (so they interact),
         into rows ``scenes`` of ``q`` and ``goal``; see
-        :func:`colav_env.kernels.reset_random_kernel`.
+        :func:`colav_env.scenarios.reset_random_kernel`.
         """
         L = self.config.arena
         clearance = self._start_clearance()

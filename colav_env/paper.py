@@ -3,7 +3,7 @@
 Everything else that means "the paper's value" imports it from here, and the paper's
 objective control as an action, :func:`goal_seeking_action`: the env's defaults
 (:mod:`colav_env.config`), the scripted objective (:func:`train.policies.goal_policy`), the
-Gymnasium partner (:mod:`colav_env.single`) and the reproduction (:mod:`train.reproduce_paper`).
+Gymnasium partner (:mod:`shields.single`) and the reproduction (:mod:`train.reproduce_paper`).
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ class ColavSingleEnv(gymnasium.Env):
     * v0: initial release.
 
     ## Example
-    >>> import gymnasium, colav_env
+    >>> import gymnasium, shields
     >>> env = gymnasium.make("colav/ColavSingle-v0", scenario="paper")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape

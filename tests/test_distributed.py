@@ -175,6 +175,9 @@ def test_bad_arguments_fail_before_any_cluster_starts():
         dist.evaluate_on_ray(None, chunks=0, episodes=4)
     with pytest.raises(ValueError, match="--policy"):
         dist.evaluate_on_ray(None, policy="no-such-policy", episodes=4)
+    # the old unshielded_agent= (now shielded=, agent names) is refused in the driver too
+    with pytest.raises(TypeError, match="unshielded_agent"):
+        dist.evaluate_on_ray(None, policy="goal", episodes=4, unshielded_agent=1)
     assert not ray.is_initialized()
 
 
@@ -192,7 +195,8 @@ class TestOnALocalCluster:
         "kwargs",
         [
             dict(policy="goal", shield=True, record=13),  # the recorded episodes span two chunks
-            dict(policy="aggressive", shield=False, unshielded_agent=None),
+            dict(policy="aggressive", shield=False, shielded=None),
+            dict(policy="aggressive", shield=True, shielded=("agent_0",)),  # agent_1 unshielded
             dict(policy="random", shield=False),  # actions keyed by (seed + e, step)
         ],
     )
@@ -213,8 +217,8 @@ class TestOnALocalCluster:
 
     def test_chunks_run_as_ray_tasks(self):
         # an argument only evaluate() checks fails inside the chunk: the error is a Ray task's
-        with pytest.raises(ValueError, match="unshielded_agent") as info:
-            dist.evaluate_on_ray(None, chunks=2, policy="goal", episodes=4, unshielded_agent=7)
+        with pytest.raises(ValueError, match="unknown agents") as info:
+            dist.evaluate_on_ray(None, chunks=2, policy="goal", episodes=4, shielded=("agent_7",))
         assert isinstance(info.value, ray.exceptions.RayTaskError)
 
     def test_ctrl_c_keeps_the_finished_chunks_when_partial_results_are_allowed(self, monkeypatch):

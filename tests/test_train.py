@@ -89,6 +89,29 @@ def test_shield_makes_the_difference_for_the_aggressive_policy():
     assert on["collisions"] == 0 and on["violations"] == 0
     assert off["collisions"] >= 30  # unshielded the same episodes collide
     assert on["r"] == off["r"]  # violations counted against the same Ω
+    assert on["shield_intervention_rate"] > 0 and off["shield_intervention_rate"] == 0
+
+
+def test_shielded_names_the_agents_that_apply_the_law():
+    """``shielded=`` (agent names, None: all) replaces ``unshielded_agent=``."""
+    kw = dict(policy="aggressive", episodes=12, seed=0, max_cycles=200)
+    both, rb = ev.evaluate(**kw)
+    named, rn = ev.evaluate(shielded=("agent_0", "agent_1"), **kw)
+    np.testing.assert_array_equal(rn.min_distance, rb.min_distance)
+    assert both["guarantee"]["hypotheses_met"] and named["guarantee"]["hypotheses_met"]
+    assert both["config"]["shielded"] is None
+    assert named["config"]["shielded"] == ["agent_0", "agent_1"]
+    one, _ = ev.evaluate(shielded=("agent_0",), **kw)  # the faster agent_1 pursues unshielded
+    assert one["config"]["shielded"] == ["agent_0"]
+    assert not one["guarantee"]["hypotheses_met"]
+    assert any("Remark 4.2" in p for p in one["guarantee"]["problems"])
+    assert both["collisions"] == 0 and one["collisions"] > 0
+    with pytest.raises(ValueError, match="unknown agents"):
+        ev.evaluate(policy="goal", episodes=2, shielded=("agent_2",))
+    with pytest.raises(TypeError, match="agent names"):
+        ev.evaluate(policy="goal", episodes=2, shielded=(False, True))  # the old bool tuples
+    with pytest.raises(TypeError, match="unshielded_agent"):
+        ev.evaluate(policy="goal", episodes=2, unshielded_agent=1)
 
 
 def test_stress_outside_the_design_is_reported_not_hidden(capsys):

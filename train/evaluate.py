@@ -386,7 +386,8 @@ def run_episodes(
                 raise ValueError("the policy returned non-finite actions")
             out = core.step(acts)
             ret += out.reward
-            active_sum += out.info["shield_active"].mean(axis=1)
+            if shield:  # an unshielded core reports no shield infos
+                active_sum += out.info["shield_active"].mean(axis=1)
             exceeded |= out.info["sensing_bound_exceeded"].max(axis=1) > 0
             if trajectories:
                 for b in np.flatnonzero(live & (scene_ep < len(trajectories))):
@@ -517,6 +518,11 @@ def evaluate(
     The shield's design is always solved for the env at ``error_scale = 1``; other scales
     stress it with errors the design did not allow for (outside Theorem 4.1 when > 1).
     """
+    if "unshielded_agent" in env_kwargs:
+        raise TypeError(
+            "evaluate(unshielded_agent=...) is now shielded=: the names of the agents that "
+            "apply the law, e.g. shielded=('agent_1',) leaves agent_0 unshielded"
+        )
     if not (math.isfinite(error_scale) and error_scale >= 0):
         raise ValueError(f"error_scale must be finite and >= 0, got {error_scale}")
     base = make_config(**env_kwargs)
@@ -766,7 +772,7 @@ def run_label(
 ) -> str:
     """A run's name, carrying every option that changes the run (defaults left out)."""
     parts = [policy, "shielded" if shield else "unshielded"]
-    if shield and shielded is not None:
+    if shield and shielded is not None and set(shielded) != {"agent_0", "agent_1"}:
         parts.append(f"(shielded: {', '.join(shielded) or 'none'})")
     if error_scale != 1.0:
         parts.append(f"errors {error_scale:g}×Δ")
