@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from colav_env._jit import inline
@@ -47,9 +48,18 @@ __all__ = [
     "REDUCE_MAX",
 ]
 
-#: the decorator of a control function: ``numba.njit(cache=True, inline="always")``, with
-#: an on-disk cache name that changes whenever colav's kernel sources do
-control_function = inline
+
+def control_function(func):
+    """The decorator of a control function: ``numba.njit(inline="always")``, cached on disk
+    under a name that changes whenever colav's kernel sources do. A function with no source
+    file (typed at a prompt, ``exec``'d) is not cached itself; the step kernel it is inlined
+    into still is, named by a digest of its code."""
+    try:
+        return inline(func)
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
+        if "no locator" not in str(exc):
+            raise
+        return nb.njit(cache=False, fastmath=False, nogil=True, inline="always")(func)
 
 
 @control_function

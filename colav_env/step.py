@@ -22,6 +22,7 @@ between them in Python (:meth:`colav_env.core.BatchedCore.step`): the substep lo
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import math
 import re
@@ -453,7 +454,12 @@ def kernels_for(control) -> Kernels:
             f"a controller's control function must be numba-jitted (numba.njit), got {control!r}"
         )
     where = re.sub(r"\W", "_", f"{py.__module__}_{py.__qualname__}")
-    tag = f"{where}_{file_digest(inspect.getfile(py))}_{SOURCE_DIGEST}"
+    try:
+        source = file_digest(inspect.getfile(py))
+    except (OSError, TypeError):  # defined in a REPL or exec'd text: digest its code instead
+        code = py.__code__
+        source = hashlib.sha1(code.co_code + repr(code.co_consts).encode()).hexdigest()[:12]
+    tag = f"{where}_{source}_{SOURCE_DIGEST}"
     g = dict(globals())
     g["_control"] = control
     g["_control_scene"] = nb.njit(cache=True, nogil=True, inline="always")(

@@ -111,7 +111,7 @@ def test_the_documented_controller_example_runs():
     text = (ROOT / "docs" / "architecture.md").read_text()
     code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
     scope: dict = {}
-    exec(compile(code, "docs/architecture.md", "exec"), scope)
+    exec(compile(code, "<docs/architecture.md>", "exec"), scope)  # as if typed at a prompt
     env = scope["env"]
     env.reset(options={"q": [[0.0, 0.0], [3.0, 0.0]]})
     _, _, _, _, infos = env.step({a: np.array([1.0, 0.0]) for a in env.agents})

@@ -810,7 +810,7 @@ class Args(RayArgs):
     error_scale: float = 1.0
     """multiply every sensing error (design kept for scale 1)"""
     shielded: tuple[str, ...] | None = None
-    """the agents that apply the avoidance law (default: all); ``--shielded agent_1`` leaves
+    """the agents that apply the avoidance law (None: all of them); ``--shielded agent_1`` leaves
     agent_0 without it (Remark 4.2)"""
     json: Path | None = None
     """write the summary JSON here"""
