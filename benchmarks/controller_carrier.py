@@ -38,14 +38,14 @@ import numba as nb
 from numba import types as nt
 from shields.law import avoidance_controller
 
-ARR1 = nt.float64[::1]
-SIG = nt.void(ARR1.copy(ndim=2), ARR1, ARR1, ARR1, ARR1, ARR1, ARR1)
+A2, A3 = nt.float64[:, ::1], nt.float64[:, :, ::1]
+SIG = nt.void(nt.int64, nt.int64, A3, A2, A3, A3, A2, A3, A3)
 FT = nt.FunctionType(SIG)
 
 
 def _loop(x, det, uo, v, par, u, sv):
-    for m in range(x.shape[0]):
-        _control(x[m : m + 1], det, uo[m], v[m], par, u[m], sv)
+    for b in range(x.shape[0]):
+        _control(b, 0, x, det, uo, v, par, u, sv)
 
 
 def _bound():
@@ -59,17 +59,16 @@ def _bound():
 loop_global = _bound()
 
 
-@nb.njit((FT, ARR1.copy(ndim=2), ARR1, ARR1.copy(ndim=2), ARR1.copy(ndim=2), ARR1,
-          ARR1.copy(ndim=2), ARR1), cache=True)
+@nb.njit((FT, A3, A2, A3, A3, A2, A3, A3), cache=True)
 def loop_argument(ctl, x, det, uo, v, par, u, sv):
-    for m in range(x.shape[0]):
-        ctl(x[m : m + 1], det, uo[m], v[m], par, u[m], sv)
+    for b in range(x.shape[0]):
+        ctl(b, 0, x, det, uo, v, par, u, sv)
 
 
 @nb.njit(cache=True)
 def loop_dispatcher(ctl, x, det, uo, v, par, u, sv):
-    for m in range(x.shape[0]):
-        ctl(x[m : m + 1], det, uo[m], v[m], par, u[m], sv)
+    for b in range(x.shape[0]):
+        ctl(b, 0, x, det, uo, v, par, u, sv)
 """
 
 CHILD = """
@@ -80,13 +79,14 @@ import loops
 from shields.law import avoidance_controller as ctl
 rows, repeats = int(sys.argv[2]), int(sys.argv[3])
 rng = np.random.default_rng(0)
-x = rng.uniform(-6, 6, (rows, 2)); uo = rng.uniform(-25, 25, (rows, 2))
-v = rng.uniform(-4, 4, (rows, 2)); u = np.empty((rows, 2)); det = np.ones(1); sv = np.zeros(3)
+x = rng.uniform(-6, 6, (rows, 1, 2)); uo = rng.uniform(-25, 25, (rows, 1, 2))
+v = rng.uniform(-4, 4, (rows, 1, 2)); u = np.empty((rows, 1, 2)); det = np.ones((rows, 1))
+sv = np.zeros((rows, 1, 3))
 from colav_env import make_config
 from shields import design_for
 from shields.shield import shield_controller
 cfg = make_config()
-par = shield_controller(cfg, design_for(cfg), (True, True)).params[0].copy()
+par = shield_controller(cfg, design_for(cfg), (True, True)).params.copy()
 out = {}
 for name, f, args in (
     ("global", loops.loop_global, (x, det, uo, v, par, u, sv)),

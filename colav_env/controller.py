@@ -1,21 +1,24 @@
 """The controller interface: what turns an agent's objective control into its applied one.
 
-At every physics substep, for every agent i, the core calls the controller's compiled
-``control`` function (inlined into the step kernel, :func:`colav_env.step.kernels_for`)::
+At every physics substep, for every scene b and agent i, the core calls the controller's
+compiled ``control`` function (inlined into the step kernel,
+:func:`colav_env.step.kernels_for`)::
 
-    control(x, det, uo, v, par, u, sv)
+    control(b, i, x, det, uo, v, par, u, sv)
 
-=========  =====================  ============================================================
-``x``      (M, n) in              row m: agent i's *measured* relative position q_i − q̂_j of
-                                  its m-th neighbour j [m] (M = N − 1; for two agents j = 1 − i)
-``det``    (M,) in                1.0 where that neighbour is detected (true distance ≤ R_i)
-``uo``     (n,) in                the objective control u^o_i = μ̄_i a / max(1, ‖a‖) [m/s²]
-``v``      (n,) in                agent i's velocity q̇_i [m/s]
-``par``    (P,) in                agent i's row of :attr:`Controller.params`
-``u``      (n,) out               the applied control u_i [m/s²]
-``sv``     (C,) out               this substep's values of the controller's infos
-=========  =====================  ============================================================
+It reads and writes row ``[b, i]`` (or ``[b, m]``) of whole arrays, so the hot loop makes no
+array views:
 
+=========  =============  ====================================================================
+``x``      (B, M, n) in   ``x[b, m]``: agent i's *measured* relative position q_i − q̂_j of its
+                          m-th neighbour j [m] (M = N − 1; for two agents j = 1 − i)
+``det``    (B, M) in      1.0 where that neighbour is detected (true distance ≤ R_i)
+``uo``     (B, N, n) in   the objective control u^o_i = μ̄_i a / max(1, ‖a‖) [m/s²]
+``v``      (B, N, n) in   the velocities q̇ [m/s]
+``par``    (N, P) in      :attr:`Controller.params`; row i is agent i's
+``u``      (B, N, n) out  ``u[b, i]``: the applied control u_i [m/s²]
+``sv``     (B, N, C) out  ``sv[b, i]``: this substep's values of the controller's infos
+=========  =============  ====================================================================
 It must be a ``numba.njit`` function (decorate it with :data:`control_function`, which
 inlines it so the step stays as fast as the built-in one) that reads nothing else and
 allocates nothing. The core reduces each ``sv`` entry over the step's substeps
@@ -63,17 +66,18 @@ def control_function(func):
 
 
 @control_function
-def damped(x, det, uo, v, par, u, sv):
-    """Eq. (2) with u^a ≡ 0: ``u = u^o − k_i q̇_i`` with ``par = [k_i]`` (no infos)."""
-    for k in range(uo.shape[0]):
-        u[k] = uo[k] - par[0] * v[k]
+def damped(b, i, x, det, uo, v, par, u, sv):
+    """Eq. (2) with u^a ≡ 0: ``u = u^o − k_i q̇_i`` with ``par[i] = [k_i]`` (no infos)."""
+    for k in range(uo.shape[2]):
+        u[b, i, k] = uo[b, i, k] - par[i, 0] * v[b, i, k]
 
 
 @dataclass(frozen=True, eq=False)
 class Controller:
     """A compiled per-substep controller and what the env shows of it.
 
-    :param control: the compiled ``control(x, det, uo, v, par, u, sv)`` (module docstring)
+    :param control: the compiled ``control(b, i, x, det, uo, v, par, u, sv)`` (module
+        docstring)
     :param params: (N, P) float parameters, row i for agent i
     :param info_keys: names of the C infos the controller reports (beside
         :data:`colav_env.step.BASE_INFO`)

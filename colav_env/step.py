@@ -53,7 +53,6 @@ __all__ = [
     "kernels_for",
     "objective_rows",
     "observations_rows",
-    "advance_rows",
 ]
 
 #: the infos every step reports, per agent, in this order (a controller's follow them)
@@ -117,12 +116,13 @@ Control = namedtuple("Control", "par reduce")
 #: obs (B, N, obs_dim) float32, reward (B, N), terminated, truncated (B,) bool,
 #: info (B, N, len(BASE_INFO) + C), diag (B, N, len(DIAG_COLUMNS))
 Out = namedtuple("Out", "obs reward terminated truncated info diag")
-#: scratch space, so the kernels allocate nothing: vec (B, 7, 3n + 2), agent (B, 4, N),
-#: uv (B, 2, N, n) objective and applied controls, nbr (B, M, n) and det (B, M) an agent's
-#: M = N − 1 measured neighbours, stats (B, N, C) and sv (B, N, max(C, 1)), scene (B, 2)
-Scratch = namedtuple("Scratch", "vec agent uv nbr det stats sv scene")
+#: scratch space, so the kernels allocate nothing: vec (B, 6, 3n + 2), agent (B, 4, N),
+#: uo and u (B, N, n) the objective and applied controls, nbr (B, M, n) and det (B, M) an
+#: agent's M = N − 1 measured neighbours, stats (B, N, C) and sv (B, N, max(C, 1)), scene
+#: (B, 2) a step's running minimum distance and latest distance
+Scratch = namedtuple("Scratch", "vec agent uo u nbr det stats sv scene")
 # rows of Scratch.vec / .agent / .scene
-_D, _TMP, _REL, _P0, _W0, _A0, _X = 0, 1, 2, 3, 4, 5, 6
+_D, _TMP, _REL, _P0, _W0, _A0 = 0, 1, 2, 3, 4, 5
 _G_BEFORE, _EXCEEDED, _AT_GOAL, _G_AFTER = 0, 1, 2, 3
 _STEP_MIN, _DIST = 0, 1
 
@@ -130,9 +130,10 @@ _STEP_MIN, _DIST = 0, 1
 def scratch(B: int, N: int, n: int, C: int) -> Scratch:
     """Zeroed :class:`Scratch` for B scenes of N agents, n DOF, a controller with C values."""
     return Scratch(
-        np.zeros((B, 7, 3 * n + 2)),
+        np.zeros((B, 6, 3 * n + 2)),
         np.zeros((B, 4, N)),
-        np.zeros((B, 2, N, n)),
+        np.zeros((B, N, n)),
+        np.zeros((B, N, n)),
         np.zeros((B, max(N - 1, 1), n)),
         np.zeros((B, max(N - 1, 1))),
         np.zeros((B, N, C)),
@@ -142,6 +143,9 @@ def scratch(B: int, N: int, n: int, C: int) -> Scratch:
 
 
 # ---------------------------------------------------------------------- pieces of a step
+# The substep pieces take plain arrays, made once per scene by their caller: a view or a
+# record field taken inside the substep loop costs a reference-count update each time,
+# which measured 2.4x slower on the whole step.
 @jit
 def _objective(a, mu_bar, n, out):
     """u^o = μ̄ a / max(1, ‖a‖) (the action map of eq. 2's objective) into out (n,)."""
@@ -166,84 +170,66 @@ def _pair_distance(b, q, n, rel):
 
 
 @inline
-def _begin_scene(b, st, actions, par, out, sc):
+def _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, stats, diag, rel):
     """Start of scene b's step: accumulators zeroed, objective controls u^o and the
-    distances to goal before the step."""
-    q, goal = st.q, st.goal
-    agent, stats, diag, scene, mu_bar = sc.agent, sc.stats, out.diag, sc.scene, par.mu_bar
+    distances to goal before the step; returns the distance at its start."""
     N, n = q.shape[1], q.shape[2]
-    rel = sc.vec[b, _REL]
-    uo = sc.uv[b, 0]
     for i in range(N):
-        agent[b, _EXCEEDED, i] = 0.0
+        exceeded[i] = 0.0
         for c in range(stats.shape[2]):
             stats[b, i, c] = 0.0
         for c in range(diag.shape[2]):
             diag[b, i, c] = 0.0
-        _objective(actions[b, i], mu_bar[i], n, uo[i])
+        _objective(actions[b, i], mu_bar[i], n, uo[b, i])
         for k in range(n):
             rel[k] = goal[b, i, k] - q[b, i, k]
-        agent[b, _G_BEFORE, i] = norm_plain(rel, n)
-    scene[b, _STEP_MIN] = 1e300  # finite: the kernels assume no inf operands
-    scene[b, _DIST] = _pair_distance(b, q, n, rel)  # a substep's start: the last one's end
+        g_before[i] = norm_plain(rel, n)
+    return _pair_distance(b, q, n, rel)  # a substep's start is the last one's end
 
 
 @inline
 def _advance_scene(b, q, v, u, hist, slot, hsub, n):
-    """Exact ZOH step of eq. (1) for every agent under u (N, n), velocities below V_TINY
+    """Exact ZOH step of eq. (1) for every agent under u (B, N, n), velocities below V_TINY
     set to 0 (no subnormals), and the new positions written to history slot ``slot``."""
     for i in range(q.shape[1]):
         for k in range(n):
-            q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[i, k]
-            v[b, i, k] += u[i, k] * hsub
+            q[b, i, k] += v[b, i, k] * hsub + (0.5 * hsub * hsub) * u[b, i, k]
+            v[b, i, k] += u[b, i, k] * hsub
             if abs(v[b, i, k]) < V_TINY:
                 v[b, i, k] = 0.0
             hist[b, slot, i, k] = q[b, i, k]
 
 
-@jit
-def advance_rows(q, v, u, hist, slot, hsub):
-    """:func:`_advance_scene` for every scene under u (B, N, n)."""
-    for b in range(q.shape[0]):
-        _advance_scene(b, q, v, u[b], hist, slot, hsub, q.shape[2])
-
-
 _control = None  # the controller: bound per controller by kernels_for
 
 
-def _control_scene(b, slot, st, par, ctl, out, sc):
-    """Step 1–2 of a substep of scene b: every agent's control, then the ZOH step into
-    history slot ``slot``. The hold's relative state goes to scratch for the monitor."""
-    q, v, q_meas = st.q, st.v, st.q_meas
-    stats, Rdet, cpar, reduce, diag = sc.stats, par.Rdet, ctl.par, ctl.reduce, out.diag
+def _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, dist, cpar, reduce, uo, u, x, det,
+                   sv, stats, diag, p0, w0, a0):  # fmt: skip
+    """Steps 1–2 of a substep of scene b: every agent's control, then the ZOH step into
+    history slot ``slot``. The hold's relative state goes to p0, w0, a0 for the monitor."""
     N, n = q.shape[1], q.shape[2]
-    dist = sc.scene[b, _DIST]
-    uo, u = sc.uv[b, 0], sc.uv[b, 1]
-    x, det = sc.nbr[b], sc.det[b]
     for i in range(N):
         for k in range(n):  # agent i's measured relative position of agent j = 1 − i
-            x[0, k] = q[b, i, k] - q_meas[b, i, k]
-        det[0] = 1.0 if dist <= Rdet[i] else 0.0
-        sv = sc.sv[b, i]
-        _control(x, det, uo[i], v[b, i], cpar[i], u[i], sv)
+            x[b, 0, k] = q[b, i, k] - q_meas[b, i, k]
+        det[b, 0] = 1.0 if dist <= Rdet[i] else 0.0
+        _control(b, i, x, det, uo, v, cpar, u, sv)
         c2 = 0.0
         m2 = 0.0
         for k in range(n):
-            c2 += u[i, k] * u[i, k]
-            m2 += x[0, k] * x[0, k]
+            c2 += u[b, i, k] * u[b, i, k]
+            m2 += x[b, 0, k] * x[b, 0, k]
         diag[b, i, 2] = max(diag[b, i, 2], c2)  # squares; the step's end takes the roots
         diag[b, i, 3] = max(diag[b, i, 3], m2)
         for c in range(reduce.shape[0]):
             if reduce[c] == REDUCE_MEAN:
-                stats[b, i, c] += sv[c]
+                stats[b, i, c] += sv[b, i, c]
             else:
-                stats[b, i, c] = max(stats[b, i, c], sv[c])
-    p0, w0, a0 = sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0]
+                stats[b, i, c] = max(stats[b, i, c], sv[b, i, c])
     for k in range(n):
         p0[k] = q[b, 0, k] - q[b, 1, k]
         w0[k] = v[b, 0, k] - v[b, 1, k]
-        a0[k] = u[0, k] - u[1, k]
-    _advance_scene(b, q, v, u, st.hist, slot, par.hsub, n)
+        a0[k] = u[b, 0, k] - u[b, 1, k]
+    _advance_scene(b, q, v, u, hist, slot, hsub, n)
 
 
 @inline
@@ -264,19 +250,17 @@ def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
 
 
 @inline
-def _monitor_scene(b, st, sens, par, out, sc):
+def _monitor_scene(b, q, v, q_meas, bound, hsub, step_min, exceeded, diag, rel, p0, w0, a0):
     """Step 4 of a substep of scene b (after its measurement): the run-time checks and the
-    exact smallest distance over the hold just taken."""
-    q, n, scene = st.q, st.q.shape[2], sc.scene
-    _check_scene(b, q, st.v, st.q_meas, sens.bound, n, sc.agent[b, _EXCEEDED], out.diag)
-    dist = _pair_distance(b, q, n, sc.vec[b, _REL])
-    scene[b, _DIST] = dist
-    step_min = min(scene[b, _STEP_MIN], dist)
-    p0, w0, a0 = sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0]
+    exact smallest distance over the hold just taken; returns (distance, step minimum)."""
+    n = q.shape[2]
+    _check_scene(b, q, v, q_meas, bound, n, exceeded, diag)
+    dist = _pair_distance(b, q, n, rel)
+    step_min = min(step_min, dist)
     c0, c1, c2, c3 = cubic_coefficients(p0, w0, a0, n)
-    if not monotone_over_hold(c0, c1, c2, c3, par.hsub):  # rare: a closest approach
-        step_min = min(step_min, hold_min(p0, w0, a0, par.hsub, n))
-    scene[b, _STEP_MIN] = step_min
+    if not monotone_over_hold(c0, c1, c2, c3, hsub):  # rare: a closest approach
+        step_min = min(step_min, hold_min(p0, w0, a0, hsub, n))
+    return dist, step_min
 
 
 @inline
@@ -305,24 +289,13 @@ def observations_rows(q, v, goal, q_meas, Rdet, obs):
 
 
 @inline
-def _finish_scene(b, st, actions, par, ctl, out, sc):
-    """End of scene b's policy step: the diagnostics' roots, counters, rewards, episode end,
-    infos and observations. The step's smallest distance is the exact one over every hold
-    interval, not only at the samples."""
-    q, v, goal, q_meas = st.q, st.v, st.goal, st.q_meas
-    t, min_dist, diag, stats = st.t, st.min_dist, out.diag, sc.stats
-    reward, terminated, truncated, info = out.reward, out.terminated, out.truncated, out.info
-    Rdet, reduce = par.Rdet, ctl.reduce
+def _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before, g_after, at_goal, w,
+               goal_tol, speed_tol, r_star, term_on_success, max_cycles, reward, terminated,
+               truncated, rel):  # fmt: skip
+    """End of scene b's policy step: counters, arrivals, rewards and episode end; returns
+    (collision, both arrived). ``step_min`` is the exact smallest distance over every hold
+    interval of the step, not only at the samples."""
     N, n = q.shape[1], q.shape[2]
-    rel, tmp = sc.vec[b, _REL], sc.vec[b, _TMP]
-    g_before, exceeded = sc.agent[b, _G_BEFORE], sc.agent[b, _EXCEEDED]
-    at_goal, g_after = sc.agent[b, _AT_GOAL], sc.agent[b, _G_AFTER]
-    w, S = par.w, par.substeps
-    step_min = sc.scene[b, _STEP_MIN]
-    for i in range(N):
-        for c in range(diag.shape[2]):
-            diag[b, i, c] = math.sqrt(diag[b, i, c])
-    err_norms(b, q, q_meas, st.err_norm, n, tmp)
     t[b] += 1
     min_dist[b] = min(min_dist[b], step_min)
     both = True
@@ -331,13 +304,12 @@ def _finish_scene(b, st, actions, par, ctl, out, sc):
             rel[k] = goal[b, i, k] - q[b, i, k]
         g_after[i] = norm_plain(rel, n)
         sp = norm_plain(v[b, i], n)
-        at_goal[i] = 1.0 if (g_after[i] <= par.goal_tol and sp <= par.speed_tol) else 0.0
+        at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
         both = both and at_goal[i] == 1.0
-    collision = step_min <= par.r_star
-    term = (both and par.term_on_success) or collision
+    collision = step_min <= r_star
+    term = (both and term_on_success) or collision
     terminated[b] = term
-    truncated[b] = (t[b] >= par.max_cycles) and not term
-    dist_end = _pair_distance(b, q, n, rel)
+    truncated[b] = (t[b] >= max_cycles) and not term
     for i in range(N):
         asq = 0.0  # effort of the saturated action u^o/μ̄ = a / max(1, ‖a‖) (no overflow)
         an = max(1.0, norm_scaled(actions[b, i], n))
@@ -350,13 +322,28 @@ def _finish_scene(b, st, actions, par, ctl, out, sc):
             - w[3] * asq
             - w[4]
         )
+    return collision, both
+
+
+@inline
+def _info_scene(b, q, q_meas, err_norm, min_dist, diag, Rdet, step_min, collision, both,
+                at_goal, exceeded, r_cost, S, reduce, stats, info, rel, tmp):  # fmt: skip
+    """Scene b's infos (:data:`BASE_INFO`, then the controller's reduced values), the
+    diagnostics' roots and the latest errors ‖d_i‖."""
+    N, n = q.shape[1], q.shape[2]
+    for i in range(N):
+        for c in range(diag.shape[2]):
+            diag[b, i, c] = math.sqrt(diag[b, i, c])
+    err_norms(b, q, q_meas, err_norm, n, tmp)
+    dist_end = _pair_distance(b, q, n, rel)
+    for i in range(N):
         for k in range(n):
             tmp[k] = q[b, i, k] - q_meas[b, i, k]
         info[b, i, I_DISTANCE] = dist_end
         info[b, i, I_MIN_DISTANCE] = min_dist[b]
         info[b, i, I_MEASURED] = norm_plain(tmp, n)
         info[b, i, I_COLLISION] = 1.0 if collision else 0.0
-        info[b, i, I_COST] = 1.0 if step_min <= par.r_cost else 0.0
+        info[b, i, I_COST] = 1.0 if step_min <= r_cost else 0.0
         info[b, i, I_DETECTED] = 1.0 if dist_end <= Rdet[i] else 0.0
         info[b, i, I_AT_GOAL] = at_goal[i]
         info[b, i, I_SUCCESS] = 1.0 if both else 0.0
@@ -364,60 +351,99 @@ def _finish_scene(b, st, actions, par, ctl, out, sc):
         for c in range(reduce.shape[0]):
             s = stats[b, i, c]
             info[b, i, N_BASE + c] = s / S if reduce[c] == REDUCE_MEAN else s
-    _obs_scene(b, q, v, goal, q_meas, Rdet, n, out.obs, rel)
 
 
 # ---------------------------------------------------------------------- whole steps
-def _scene_step(b, ptr, actions, st, sens, par, ctl, out, sc):
-    """One policy step of scene b (see the module docstring); ``ptr`` is the history slot
-    of the latest sample."""
-    n, H = st.q.shape[2], st.hist.shape[1]
-    _begin_scene(b, st, actions, par, out, sc)
-    for sub in range(par.substeps):
-        slot = (ptr + sub + 1) % H
-        _control_scene(b, slot, st, par, ctl, out, sc)
-        measure_scene(b, st.q, st.v, st.hist, slot, H, n, sens.types, sens.coef, sens.kdel,
-                      sens.fpar, st.rng, st.q_meas, st.err_norm, sc.vec[b, _D],
-                      sc.vec[b, _TMP])  # fmt: skip
-        _monitor_scene(b, st, sens, par, out, sc)
-    _finish_scene(b, st, actions, par, ctl, out, sc)
-
-
 def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
-    """One policy step of every scene; writes ``st`` and ``out``.
+    """One policy step of every scene (see the module docstring); writes ``st`` and ``out``.
+    ``ptr`` is the history slot of the latest sample.
 
-    Each scene is one call of :func:`_scene_step`, which takes the records whole. (Inlined
-    into numba's parallel loop itself, writes through record fields are lost — seen with
-    numba 0.68.1; a called function is not affected, tests/test_kernels.py checks it.)"""
-    for b in nb.prange(st.q.shape[0]):
-        _scene_step(b, ptr, actions, st, sens, par, ctl, out, sc)
+    The records are opened here, before the loop over scenes, and the loop body works on
+    plain arrays: inlined into numba's parallel loop, writes through record fields are lost
+    (numba 0.68.1; tests/test_kernels.py compares the parallel and the serial kernel), and
+    a called per-scene function instead runs 1.5x slower than code inlined in the loop."""
+    q, v, goal, hist, q_meas, err_norm, t, min_dist, rng = st
+    types, coef, kdel, fpar, bound = sens
+    mu_bar, Rdet, w, S, hsub, r_star, r_cost, goal_tol, speed_tol, term, cycles = par
+    cpar, reduce = ctl
+    obs, reward, terminated, truncated, info, diag = out
+    vec, agent, uo, u, nbr, det, stats, sv, scene = sc
+    B, n, H = q.shape[0], q.shape[2], hist.shape[1]
+    for b in nb.prange(B):
+        d, tmp, rel = vec[b, _D], vec[b, _TMP], vec[b, _REL]
+        p0, w0, a0 = vec[b, _P0], vec[b, _W0], vec[b, _A0]
+        g_before, exceeded = agent[b, _G_BEFORE], agent[b, _EXCEEDED]
+        at_goal, g_after = agent[b, _AT_GOAL], agent[b, _G_AFTER]
+        dist = _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, stats, diag,
+                            rel)  # fmt: skip
+        step_min = 1e300  # finite: the kernels assume no inf operands
+        for sub in range(S):
+            slot = (ptr + sub + 1) % H
+            _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, dist, cpar, reduce, uo, u,
+                           nbr, det, sv, stats, diag, p0, w0, a0)  # fmt: skip
+            measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, rng, q_meas,
+                          err_norm, d, tmp)  # fmt: skip
+            dist, step_min = _monitor_scene(b, q, v, q_meas, bound, hsub, step_min, exceeded,
+                                            diag, rel, p0, w0, a0)  # fmt: skip
+        collision, both = _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before,
+                                     g_after, at_goal, w, goal_tol, speed_tol, r_star, term,
+                                     cycles, reward, terminated, truncated, rel)  # fmt: skip
+        _info_scene(b, q, q_meas, err_norm, min_dist, diag, Rdet, step_min, collision, both,
+                    at_goal, exceeded, r_cost, S, reduce, stats, info, rel, tmp)  # fmt: skip
+        _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
 
 
 def _control_rows(slot, st, par, ctl, out, sc):
     """Steps 1–2 of one substep for every scene (the Python-sensing path)."""
-    for b in range(st.q.shape[0]):
-        _control_scene(b, slot, st, par, ctl, out, sc)
+    q, v, q_meas, hist = st.q, st.v, st.q_meas, st.hist
+    for b in range(q.shape[0]):
+        _control_scene(b, slot, q, v, q_meas, hist, par.Rdet, par.hsub, sc.scene[b, _DIST],
+                       ctl.par, ctl.reduce, sc.uo, sc.u, sc.nbr, sc.det, sc.sv, sc.stats,
+                       out.diag, sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0])  # fmt: skip
 
 
 @jit
 def begin_rows(st, actions, par, out, sc):
     """:func:`_begin_scene` for every scene (the Python-sensing path)."""
-    for b in range(st.q.shape[0]):
-        _begin_scene(b, st, actions, par, out, sc)
+    q = st.q
+    for b in range(q.shape[0]):
+        sc.scene[b, _DIST] = _begin_scene(b, q, st.goal, actions, par.mu_bar, sc.uo,
+                                          sc.agent[b, _G_BEFORE], sc.agent[b, _EXCEEDED],
+                                          sc.stats, out.diag, sc.vec[b, _REL])  # fmt: skip
+        sc.scene[b, _STEP_MIN] = 1e300
 
 
 @jit
 def monitor_rows(st, sens, par, out, sc):
     """:func:`_monitor_scene` for every scene (the Python-sensing path)."""
     for b in range(st.q.shape[0]):
-        _monitor_scene(b, st, sens, par, out, sc)
+        dist, step_min = _monitor_scene(
+            b, st.q, st.v, st.q_meas, sens.bound, par.hsub, sc.scene[b, _STEP_MIN],
+            sc.agent[b, _EXCEEDED], out.diag, sc.vec[b, _REL], sc.vec[b, _P0], sc.vec[b, _W0],
+            sc.vec[b, _A0],
+        )  # fmt: skip
+        sc.scene[b, _DIST] = dist
+        sc.scene[b, _STEP_MIN] = step_min
 
 
 @jit
 def finish_rows(st, actions, par, ctl, out, sc):
-    """:func:`_finish_scene` for every scene (the Python-sensing path)."""
-    for b in range(st.q.shape[0]):
-        _finish_scene(b, st, actions, par, ctl, out, sc)
+    """:func:`_end_scene`, :func:`_info_scene` and :func:`_obs_scene` for every scene (the
+    Python-sensing path)."""
+    q = st.q
+    for b in range(q.shape[0]):
+        step_min = sc.scene[b, _STEP_MIN]
+        rel, tmp = sc.vec[b, _REL], sc.vec[b, _TMP]
+        at_goal, exceeded = sc.agent[b, _AT_GOAL], sc.agent[b, _EXCEEDED]
+        collision, both = _end_scene(
+            b, q, st.v, st.goal, st.t, st.min_dist, actions, step_min, sc.agent[b, _G_BEFORE],
+            sc.agent[b, _G_AFTER], at_goal, par.w, par.goal_tol, par.speed_tol, par.r_star,
+            par.term_on_success, par.max_cycles, out.reward, out.terminated, out.truncated, rel,
+        )  # fmt: skip
+        _info_scene(b, q, st.q_meas, st.err_norm, st.min_dist, out.diag, par.Rdet, step_min,
+                    collision, both, at_goal, exceeded, par.r_cost, par.substeps, ctl.reduce,
+                    sc.stats, out.info, rel, tmp)  # fmt: skip
+        _obs_scene(b, q, st.v, st.goal, st.q_meas, par.Rdet, q.shape[2], out.obs, rel)
 
 
 # The state is finite by construction (actions are validated, every division is guarded), so
@@ -436,7 +462,7 @@ _BOUND: dict = {}
 def kernels_for(control) -> Kernels:
     """The step kernels with the compiled controller ``control`` bound in (built once).
 
-    ``control`` is a numba-jitted function ``control(x, det, uo, v, par, u, sv)`` (the
+    ``control`` is a numba-jitted ``control(b, i, x, det, uo, v, par, u, sv)`` (the
     interface of :class:`colav_env.controller.Controller`). It becomes a global of a copy
     of this module's substep loop, so numba inlines it and caches the result on disk under
     a name of its own: the controller's qualified name and the digests of its file and of
@@ -465,7 +491,6 @@ def kernels_for(control) -> Kernels:
     g["_control_scene"] = nb.njit(cache=True, nogil=True, inline="always")(
         renamed(_control_scene, f"_control_scene_{tag}", g)
     )
-    g["_scene_step"] = nb.njit(**_KERNEL_FLAGS)(renamed(_scene_step, f"_scene_step_{tag}", g))
     kernels = Kernels(
         serial=nb.njit(**_KERNEL_FLAGS)(renamed(_step_impl, f"_step_serial_{tag}", g)),
         parallel=nb.njit(parallel=True, **_KERNEL_FLAGS)(

@@ -44,7 +44,6 @@ from numpy.typing import ArrayLike, NDArray
 from colav_env._jit import jit
 from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, control_function
 from colav_env.dynamics import action_to_objective  # noqa: F401  (re-exported: one map)
-from colav_env.numerics import norm_plain
 
 __all__ = [
     "gamma",
@@ -305,42 +304,47 @@ def saturate(u: ArrayLike, bound: ArrayLike) -> Array:
 
 # ---------------------------------------------------------------------- the compiled law
 @control_function
-def _law(x, n, mu_bar, r, h, R, ka, out):
-    """u^a of eq. (5) into out (n,); returns ‖u^a‖/μ̄ (the arithmetic of the functions
-    above: scaled norm, the s = 0 convention, the clip of s to [h, R])."""
+def _law(x, xb, xm, n, mu_bar, r, h, R, ka, out, ob, oi):
+    """u^a of eq. (5) at x[xb, xm] (n,) into out[ob, oi] (n,); returns ‖u^a‖/μ̄ (the
+    arithmetic of the functions above: scaled norm, the s = 0 convention, the clip of s to
+    [h, R]). Rows are addressed by index: the step kernel makes no views."""
     m = 0.0
     for k in range(n):
-        m = max(m, abs(x[k]))
+        m = max(m, abs(x[xb, xm, k]))
     msafe = m if m > 0 else 1.0
     t = 0.0
     for k in range(n):
-        y = x[k] / msafe
+        y = x[xb, xm, k] / msafe
         t += y * y
     t = math.sqrt(t)
     s = m * t
     if s < h:
         if t > 0:
             for k in range(n):
-                out[k] = mu_bar * ((x[k] / msafe) / t)
+                out[ob, oi, k] = mu_bar * ((x[xb, xm, k] / msafe) / t)
         else:
             for k in range(n):
-                out[k] = mu_bar if k == 0 else 0.0
+                out[ob, oi, k] = mu_bar if k == 0 else 0.0
         return 1.0
     sc = min(max(s, h), R)
     s2c = sc * sc
     den = s2c - r * r
     gain = ka * (R * R - s2c) / den**3
+    acc = 0.0
     for k in range(n):
-        out[k] = gain * x[k]
-    return min(norm_plain(out, n) / mu_bar, 1.0)
+        out[ob, oi, k] = gain * x[xb, xm, k]
+        acc += out[ob, oi, k] * out[ob, oi, k]
+    return min(math.sqrt(acc) / mu_bar, 1.0)
 
 
 @jit
 def law_rows(x, mu_bar, r, h, R, ka, out):
     """u^a of eq. (5) (the compiled law) for each row of x (M, n); parameters (M,)."""
-    n = x.shape[1]
-    for m in range(x.shape[0]):
-        _law(x[m], n, mu_bar[m], r[m], h[m], R[m], ka[m], out[m])
+    M, n = x.shape
+    x3 = x.reshape((M, 1, n))
+    out3 = out.reshape((M, 1, n))
+    for m in range(M):
+        _law(x3, m, 0, n, mu_bar[m], r[m], h[m], R[m], ka[m], out3, m, 0)
 
 
 #: columns of an agent's parameter row (:func:`avoidance_controller`'s ``par``)
@@ -353,27 +357,32 @@ CONTROLLER_REDUCE = (REDUCE_MEAN, REDUCE_MAX, REDUCE_MAX)
 
 
 @control_function
-def avoidance_controller(x, det, uo, v, par, u, sv):
+def avoidance_controller(b, i, x, det, uo, v, par, u, sv):
     """Eq. (2) with u^a of eq. (5), for the env's controller interface
     (:mod:`colav_env.controller`): ``u = (1 − ‖u^a‖/μ̄) u^o + u^a − k q̇`` on the measured
-    relative position x[0] = q_i − q̂_j while j is detected; u^a ≡ 0 for an agent with
-    ``par[P_SHIELDED] = 0`` (a non-cooperative partner, Remark 4.2). ``sv`` gets
+    relative position x[b, 0] = q_i − q̂_j while j is detected; u^a ≡ 0 for an agent with
+    ``par[i, P_SHIELDED] = 0`` (a non-cooperative partner, Remark 4.2). ``sv[b, i]`` gets
     :data:`CONTROLLER_INFO`."""
-    n = uo.shape[0]
+    n = uo.shape[2]
     frac = 0.0
     conflict = 0.0
-    if par[P_SHIELDED] != 0.0 and det[0] > 0.0:
-        h = par[P_H]
-        frac = _law(x[0], n, par[P_MU_BAR], par[P_R], h, par[P_RDET], par[P_KA], u)  # u = u^a
-        if norm_plain(x[0], n) < h:
+    if par[i, P_SHIELDED] != 0.0 and det[b, 0] > 0.0:
+        h = par[i, P_H]
+        frac = _law(
+            x, b, 0, n, par[i, P_MU_BAR], par[i, P_R], h, par[i, P_RDET], par[i, P_KA], u, b, i
+        )  # fmt: skip  (u[b, i] = u^a for now)
+        s2 = 0.0
+        for k in range(n):
+            s2 += x[b, 0, k] * x[b, 0, k]
+        if math.sqrt(s2) < h:
             conflict = 1.0
     else:
         for k in range(n):
-            u[k] = 0.0
+            u[b, i, k] = 0.0
     factor = max(1.0 - frac, 0.0)
-    kg = par[P_K]
+    kg = par[i, P_K]
     for k in range(n):
-        u[k] = factor * uo[k] + u[k] - kg * v[k]
-    sv[0] = 1.0 if frac > 0 else 0.0
-    sv[1] = min(frac, 1.0)
-    sv[2] = conflict
+        u[b, i, k] = factor * uo[b, i, k] + u[b, i, k] - kg * v[b, i, k]
+    sv[b, i, 0] = 1.0 if frac > 0 else 0.0
+    sv[b, i, 1] = min(frac, 1.0)
+    sv[b, i, 2] = conflict

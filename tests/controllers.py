@@ -12,9 +12,9 @@ from colav_env.step import DIAG_COLUMNS
 
 
 @control_function
-def _constant(x, det, uo, v, par, u, sv):
-    for k in range(uo.shape[0]):
-        u[k] = par[k]
+def _constant(b, i, x, det, uo, v, par, u, sv):
+    for k in range(uo.shape[2]):
+        u[b, i, k] = par[i, k]
 
 
 def constant_controller(u: np.ndarray) -> Controller:
@@ -23,9 +23,9 @@ def constant_controller(u: np.ndarray) -> Controller:
 
 
 @control_function
-def _nan(x, det, uo, v, par, u, sv):
-    for k in range(uo.shape[0]):
-        u[k] = math.nan
+def _nan(b, i, x, det, uo, v, par, u, sv):
+    for k in range(uo.shape[2]):
+        u[b, i, k] = math.nan
 
 
 def nan_controller(n_agents: int = 2) -> Controller:
