@@ -53,6 +53,7 @@ from colav_env.step import (
     kernels_for,
     monitor_rows,
     observations_rows,
+    reset_info_rows,
     scratch,
 )
 
@@ -425,26 +426,11 @@ class BatchedCore:
 
     # ------------------------------------------------------------------ views
     def reset_info(self) -> dict[str, np.ndarray]:
-        """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s."""
-        dist = np.linalg.norm(self.q[:, 0] - self.q[:, 1], axis=-1)
-        zeros = np.zeros((self.B, self.N))
-        goal = np.linalg.norm(self.goal - self.q, axis=-1)
-        at_goal = (goal <= self.config.goal_tolerance) & (
-            np.linalg.norm(self.v, axis=-1) <= self.config.speed_tolerance
-        )
-        info = {
-            "distance": np.repeat(dist[:, None], self.N, axis=1),
-            "min_distance": np.repeat(self.min_dist[:, None], self.N, axis=1),
-            "measured_distance": np.linalg.norm(self.q - self.q_meas, axis=-1),
-            "collision": zeros.copy(),
-            "cost": zeros.copy(),
-            "detected": self.detected().astype(float),
-            "at_goal": at_goal.astype(float),
-            "success": zeros.copy(),
-            "sensing_bound_exceeded": (~(self.err_norm <= self._bound[None, :])).astype(float),
-        }
-        info.update({k: zeros.copy() for k in self.controller.info_keys})
-        return info
+        """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s,
+        written by the step's own info writer (:func:`colav_env.step.reset_info_rows`)."""
+        info = np.empty(self._out.info.shape)
+        reset_info_rows(self._state(), self._sensing(), self._par, self._ctl, self._sc, info)
+        return {k: info[:, :, c] for c, k in enumerate(self.info_keys)}
 
     def observations(self) -> np.ndarray:
         """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""

@@ -289,6 +289,23 @@ def observations_rows(q, v, goal, q_meas, Rdet, obs):
 
 
 @inline
+def _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel):
+    """Which agents of scene b are at their goals (within ``goal_tol``, slower than
+    ``speed_tol``) into at_goal, their distances to goal into g_after; returns whether all
+    are."""
+    N, n = q.shape[1], q.shape[2]
+    both = True
+    for i in range(N):
+        for k in range(n):
+            rel[k] = goal[b, i, k] - q[b, i, k]
+        g_after[i] = norm_plain(rel, n)
+        sp = norm_plain(v[b, i], n)
+        at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
+        both = both and at_goal[i] == 1.0
+    return both
+
+
+@inline
 def _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before, g_after, at_goal, w,
                goal_tol, speed_tol, r_star, term_on_success, max_cycles, reward, terminated,
                truncated, rel):  # fmt: skip
@@ -298,14 +315,7 @@ def _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before, g_after,
     N, n = q.shape[1], q.shape[2]
     t[b] += 1
     min_dist[b] = min(min_dist[b], step_min)
-    both = True
-    for i in range(N):
-        for k in range(n):
-            rel[k] = goal[b, i, k] - q[b, i, k]
-        g_after[i] = norm_plain(rel, n)
-        sp = norm_plain(v[b, i], n)
-        at_goal[i] = 1.0 if (g_after[i] <= goal_tol and sp <= speed_tol) else 0.0
-        both = both and at_goal[i] == 1.0
+    both = _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel)
     collision = step_min <= r_star
     term = (both and term_on_success) or collision
     terminated[b] = term
@@ -326,15 +336,21 @@ def _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before, g_after,
 
 
 @inline
-def _info_scene(b, q, q_meas, err_norm, min_dist, diag, Rdet, step_min, collision, both,
-                at_goal, exceeded, r_cost, S, reduce, stats, info, rel, tmp):  # fmt: skip
-    """Scene b's infos (:data:`BASE_INFO`, then the controller's reduced values), the
-    diagnostics' roots and the latest errors ‖d_i‖."""
-    N, n = q.shape[1], q.shape[2]
-    for i in range(N):
+def _close_scene(b, q, q_meas, err_norm, diag, tmp):
+    """The step's diagnostics (kept as squares over the substeps) to their roots, and the
+    latest errors ‖d_i‖."""
+    for i in range(q.shape[1]):
         for c in range(diag.shape[2]):
             diag[b, i, c] = math.sqrt(diag[b, i, c])
-    err_norms(b, q, q_meas, err_norm, n, tmp)
+    err_norms(b, q, q_meas, err_norm, q.shape[2], tmp)
+
+
+@inline
+def _info_scene(b, q, q_meas, min_dist, Rdet, step_min, collision, both, at_goal, exceeded,
+                r_cost, S, reduce, stats, info, rel, tmp):  # fmt: skip
+    """Scene b's infos (:data:`BASE_INFO`, then the controller's reduced values); at a
+    reset (:func:`reset_info_rows`) and at the end of every step alike."""
+    N, n = q.shape[1], q.shape[2]
     dist_end = _pair_distance(b, q, n, rel)
     for i in range(N):
         for k in range(n):
@@ -388,8 +404,9 @@ def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
         collision, both = _end_scene(b, q, v, goal, t, min_dist, actions, step_min, g_before,
                                      g_after, at_goal, w, goal_tol, speed_tol, r_star, term,
                                      cycles, reward, terminated, truncated, rel)  # fmt: skip
-        _info_scene(b, q, q_meas, err_norm, min_dist, diag, Rdet, step_min, collision, both,
-                    at_goal, exceeded, r_cost, S, reduce, stats, info, rel, tmp)  # fmt: skip
+        _close_scene(b, q, q_meas, err_norm, diag, tmp)
+        _info_scene(b, q, q_meas, min_dist, Rdet, step_min, collision, both, at_goal, exceeded,
+                    r_cost, S, reduce, stats, info, rel, tmp)  # fmt: skip
         _obs_scene(b, q, v, goal, q_meas, Rdet, n, obs, rel)
 
 
@@ -440,10 +457,32 @@ def finish_rows(st, actions, par, ctl, out, sc):
             sc.agent[b, _G_AFTER], at_goal, par.w, par.goal_tol, par.speed_tol, par.r_star,
             par.term_on_success, par.max_cycles, out.reward, out.terminated, out.truncated, rel,
         )  # fmt: skip
-        _info_scene(b, q, st.q_meas, st.err_norm, st.min_dist, out.diag, par.Rdet, step_min,
-                    collision, both, at_goal, exceeded, par.r_cost, par.substeps, ctl.reduce,
-                    sc.stats, out.info, rel, tmp)  # fmt: skip
+        _close_scene(b, q, st.q_meas, st.err_norm, out.diag, tmp)
+        _info_scene(b, q, st.q_meas, st.min_dist, par.Rdet, step_min, collision, both, at_goal,
+                    exceeded, par.r_cost, par.substeps, ctl.reduce, sc.stats, out.info, rel,
+                    tmp)  # fmt: skip
         _obs_scene(b, q, st.v, st.goal, st.q_meas, par.Rdet, q.shape[2], out.obs, rel)
+
+
+@jit
+def reset_info_rows(st, sens, par, ctl, sc, info):
+    """The infos of freshly reset scenes into info (B, N, len(BASE_INFO) + C): the same
+    writer as a step's (:func:`_info_scene`), with no step behind them (no collision, no
+    success, no cost, the controller's values 0) and a start's measurement checked against
+    its bound."""
+    q = st.q
+    N = q.shape[1]
+    zero = np.zeros((1, N, ctl.reduce.shape[0]))
+    for b in range(q.shape[0]):
+        rel, tmp = sc.vec[b, _REL], sc.vec[b, _TMP]
+        at_goal, exceeded = sc.agent[b, _AT_GOAL], sc.agent[b, _EXCEEDED]
+        _arrivals(b, q, st.v, st.goal, par.goal_tol, par.speed_tol, sc.agent[b, _G_AFTER],
+                  at_goal, rel)  # fmt: skip
+        for i in range(N):
+            exceeded[i] = 0.0 if st.err_norm[b, i] <= sens.bound[i] else 1.0  # NaN: exceeded
+        _info_scene(0, q[b : b + 1], st.q_meas[b : b + 1], st.min_dist[b : b + 1], par.Rdet,
+                    1e300, False, False, at_goal, exceeded, par.r_cost, par.substeps,
+                    ctl.reduce, zero, info[b : b + 1], rel, tmp)  # fmt: skip
 
 
 # The state is finite by construction (actions are validated, every division is guarded), so

@@ -348,3 +348,30 @@ def test_bad_reset_leaves_state_and_stream_untouched():
     env.reset()
     twin.reset()  # the failed reset drew nothing from the stream
     assert env.state().tobytes() == twin.state().tobytes()
+
+
+def test_reset_infos_are_the_step_writer_s_values_of_the_start():
+    """The reset infos come from the step's own writer (colav_env.step.reset_info_rows):
+    checked here against their definitions on the start state, with a shield too."""
+    from shields import AvoidanceShield
+
+    for env in (colav_v0.parallel_env(), AvoidanceShield(colav_v0.parallel_env())):
+        base = env.unwrapped
+        for seed in range(3):
+            _, infos = env.reset(seed=seed)
+            core = base.core
+            q, q_meas = core.q[0], core.q_meas[0]
+            dist = float(np.linalg.norm(q[0] - q[1]))
+            for i, a in enumerate(base.possible_agents):
+                info = infos[a]
+                assert set(info) == set(base.info_keys)
+                assert info["distance"] == pytest.approx(dist, rel=1e-15)
+                assert info["min_distance"] == pytest.approx(dist, rel=1e-15)
+                assert info["measured_distance"] == pytest.approx(
+                    float(np.linalg.norm(q[i] - q_meas[i])), rel=1e-15
+                )
+                assert info["detected"] == float(dist <= core.R[i])
+                assert info["collision"] == info["cost"] == info["success"] == 0.0
+                assert info["at_goal"] == 0.0 and info["sensing_bound_exceeded"] == 0.0
+                for k in base.core.controller.info_keys:
+                    assert info[k] == 0.0
