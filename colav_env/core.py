@@ -412,8 +412,10 @@ class BatchedCore:
         if not self._warned_bound and info_arr[:, :, col].any():
             self._warned_bound = True
             b, i = np.argwhere(info_arr[:, :, col] > 0)[0]
+            err = self.diagnostics[b, i, 0]  # the step's largest; a NaN error shows as such
+            err = err if err > self._bound[i] else self.err_norm[b, i]
             warnings.warn(
-                f"scene {b}: agent_{i}'s measurement error {self.diagnostics[b, i, 0]:.6g} m "
+                f"scene {b}: agent_{i}'s measurement error {err:.6g} m "
                 f"exceeded its declared bound Delta_{i} = {self.delta[i]:.6g} m; Theorem 4.1's "
                 "guarantee is void where info['sensing_bound_exceeded'] = 1 (warned once)",
                 RuntimeWarning,

@@ -166,6 +166,11 @@ def test_ray_argument_parsing_and_local_fallback():
     assert got == want and not ray.is_initialized()
     with pytest.raises(ValueError, match="--ray-chunks needs --ray"):
         dist.maybe_ray(None, chunks=2, policy="goal", episodes=3)
+    from train.certify import certify
+
+    with pytest.raises(ValueError, match="--ray-chunks needs --ray"):  # certify alike
+        certify(policy="goal", episodes=3, ray_chunks=2)
+    assert not ray.is_initialized()
 
 
 def test_bad_arguments_fail_before_any_cluster_starts():

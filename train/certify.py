@@ -59,6 +59,8 @@ def certify(
     :param ray: ``None`` runs locally; otherwise a Ray address, or
         :data:`train.distributed.LOCAL` for a private loopback cluster
     """
+    if ray is None and ray_chunks is not None:
+        raise ValueError("--ray-chunks needs --ray")  # as train.evaluate: never ignored
     t0 = time.perf_counter()
     kwargs = dict(policy=policy, shield=True, episodes=episodes, seed=seed, n_scenes=n_scenes,
                   max_cycles=max_cycles, trust_pickle=trust_pickle, **env_kwargs)  # fmt: skip
