@@ -137,6 +137,10 @@ class BatchedCore:
         self.diagnostics = np.zeros((B, N, len(DIAG_COLUMNS)))
         #: declared Δ_i with the run-time check's tolerance (``step.BOUND_RTOL``)
         self._bound = self.delta * (1.0 + BOUND_RTOL)
+        #: the kernels' sensing record (a Python model's terms are empty: its error runs in
+        #: Python, between the compiled pieces)
+        terms = pack_terms([[]] * N, n) if self._terms is None else self._terms
+        self._sens = Sensing(*terms, self._bound)
         self._warned_bound = False
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
@@ -363,20 +367,13 @@ class BatchedCore:
         return State(self.q, self.v, self.goal, self.hist, self.q_meas, self.err_norm, self.t,
                        self.min_dist, self.rng_state)  # fmt: skip
 
-    def _sensing(self) -> Sensing:
-        if self._terms is None:  # a Python model: the terms are unused
-            types, coef, kdel, fpar = pack_terms([[] for _ in range(self.N)], self.n)
-        else:
-            types, coef, kdel, fpar = self._terms
-        return Sensing(types, coef, kdel, fpar, self._bound)
-
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
 
         The caller validates the actions (finite, right shape); this method assumes them.
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
-        st, sens = self._state(), self._sensing()
+        st, sens = self._state(), self._sens
         if self._terms is not None and self.use_kernels:
             kernel = self._kernels.parallel if self.B >= PARALLEL_FROM else self._kernels.serial
             kernel(st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc)
@@ -431,7 +428,7 @@ class BatchedCore:
         """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s,
         written by the step's own info writer (:func:`colav_env.step.reset_info_rows`)."""
         info = np.empty(self._out.info.shape)
-        reset_info_rows(self._state(), self._sensing(), self._par, self._ctl, self._sc, info)
+        reset_info_rows(self._state(), self._sens, self._par, self._ctl, self._sc, info)
         return {k: info[:, :, c] for c, k in enumerate(self.info_keys)}
 
     def observations(self) -> np.ndarray:
