@@ -139,13 +139,14 @@ def neighbour(i, m):
 
 
 @inline
-def _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, tmp):
+def _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, e, ub,
+                   rel):  # fmt: skip
     """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state.
 
-    ``tmp`` (3n + 2,) is scratch: one term's error, its uniforms, a relative position."""
-    e = tmp[0:n]
-    ub = tmp[n : 2 * n + 2]
-    rel = tmp[2 * n + 2 : 3 * n + 2]
+    ``e`` (n,), ``ub`` (n + 2,) and ``rel`` (n,) are scratch: one term's error, its uniforms,
+    a relative position (views of the caller's ``tmp``, made once per scene: views made here,
+    once per pair, cost their reference counting at every call — 1.3x on the whole step at
+    N = 2, ``benchmarks/n_sweep.py --phases``)."""
     for k in range(n):
         d[k] = 0.0
     for t in range(types.shape[1]):
@@ -177,13 +178,18 @@ def _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, stat
 @inline
 def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
                    d, tmp):  # fmt: skip
-    """Every agent's fresh measurement of every neighbour in scene b into q_meas (B, N, M, n)."""
+    """Every agent's fresh measurement of every neighbour in scene b into q_meas (B, N, M, n).
+
+    ``tmp`` (3n + 2,) is scratch: one term's error, its uniforms, a relative position."""
     N = q.shape[1]
+    e = tmp[0:n]
+    ub = tmp[n : 2 * n + 2]
+    rel = tmp[2 * n + 2 : 3 * n + 2]
     for i in range(N):
         for m in range(N - 1):
             j = neighbour(i, m)
-            _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d,
-                           tmp)  # fmt: skip
+            _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, e,
+                           ub, rel)  # fmt: skip
             for k in range(n):
                 q_meas[b, i, m, k] = q[b, j, k] + d[k]
 
