@@ -48,7 +48,12 @@ def test_compare_rows_have_every_field_and_the_law_keeps_omega():
     law = rows[1]
     assert law["hypotheses_hold"] is True and law["violations"] == 0
     assert rows[0]["violations"] > 0 and rows[0]["intervention"] == 0.0
-    assert "| avoidance ✓ | adversary | aggressive | 16 |" in cs.markdown(rows)
+    # outside_barrier: a CBF's share of substeps outside its safe set, undefined for the rest
+    assert rows[0]["outside_barrier"] is None and law["outside_barrier"] is None
+    assert 0.0 <= rows[2]["outside_barrier"] <= 1.0
+    table = cs.markdown(rows)
+    assert "| avoidance ✓ | adversary | aggressive | 16 |" in table
+    assert f"r = {law['r']:.3f} m (adversary)" in table
 
 
 def test_cli_writes_json_and_markdown(tmp_path, monkeypatch):
@@ -85,4 +90,5 @@ def test_a_shield_that_cannot_be_built_at_a_scale_is_marked_not_skipped_silently
                            max_cycles=20)  # fmt: skip
     ((scale, entry),) = sweep["cbf_robust"]
     assert scale == 3.0 and "detection radius" in entry["not_applicable"]
-    cs.figure_sweep(tmp_path / "s.png", sweep)  # draws what it can
+    ev.figure_error_sweep(tmp_path / "s.png", sweep, cs.SWEEP_PANELS)  # draws what it can
+    assert (tmp_path / "s.png").stat().st_size > 0

@@ -16,7 +16,8 @@ batched core (:func:`train.evaluate.run_episodes`) and reports:
 - ``intervention``: the mean over substeps of ‖u − (u^o − k q̇)‖/μ̄_i, how far the layer moved
   the control from the env's own (0 for no shield);
 - ``infeasible``: the share of substeps a CBF's fallback ran (its constraints and the input
-  bound had no common point);
+  bound had no common point); ``outside_barrier`` (JSON only): the share of substeps a CBF
+  started outside its safe set (some h_ij < 0 on its measurement);
 - ``hypotheses_hold``: for the avoidance law, whether Theorem 4.1's hypotheses hold for the
   row (its design covers the row's sensing and hold, every agent shielded);
 - ``us_per_agent_substep``: the whole step's cost per agent-substep with the layer, timed in
@@ -24,7 +25,7 @@ batched core (:func:`train.evaluate.run_episodes`) and reports:
 
 Figures: Ω violations and success against the sensing-error scale (0.5–3 × Δ, paper
 sensing, goal policy) per shield, and one trajectory panel per shield on the paper's
-head-on swap (exact sensing, goal policy).
+head-on swap (its Sec. V sensing, goal policy).
 """
 
 from __future__ import annotations
@@ -54,8 +55,11 @@ __all__ = ["SHIELDS", "SENSINGS", "Args", "compare", "main", "controller_for", "
 
 SHIELDS = ("none", "avoidance", *VARIANTS)
 SENSINGS = ("exact", "paper", "adversary")
-#: the controller infos averaged per episode (when the layer reports them)
-MEANS = ("intervention", "infeasible")
+#: the controller infos averaged per episode (when the layer reports them); a layer without
+#: one gets 0 for the first two (no shield moves nothing, the law has no fallback) and
+#: ``None`` for ``outside_barrier`` (a CBF's share of substeps with some h_ij < 0)
+MEANS = ("intervention", "infeasible", "outside_barrier")
+_ZERO_IF_ABSENT = ("intervention", "infeasible")
 
 
 def sensing_config(base: EnvConfig, sensing: str) -> EnvConfig:
@@ -109,7 +113,10 @@ def _row(res: ev.EpisodeResults, *, r: float, r_star: float) -> dict[str, Any]:
     out = ev.summarize(res, r=r, r_star=r_star)
     for key in MEANS:
         vals = res.extra.get(key)
-        out[key] = float(np.mean(vals)) if vals is not None else 0.0
+        if vals is not None:
+            out[key] = float(np.mean(vals))
+        else:
+            out[key] = 0.0 if key in _ZERO_IF_ABSENT else None
     return out
 
 
@@ -185,6 +192,14 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         )
     lines.append("")
     lines.append("✓/✗: Theorem 4.1's hypotheses hold / fail for the avoidance row.")
+    radii = {w["sensing"]: w["r"] for w in rows}
+    lines.append(
+        "Ω is the avoidance design's for each sensing, the same for every shield: "
+        + ", ".join(f"r = {r:.3f} m ({s})" for s, r in radii.items())
+        + f"; collisions are within r* = {rows[0]['r_star']:g} m."
+        if rows
+        else ""
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -211,34 +226,13 @@ def error_sweep(*, episodes: int, seed: int, scales: Sequence[float], shields: S
     return out
 
 
-def figure_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]]) -> None:
-    """Ω violations and success (95% CIs) against the sensing-error scale, per shield."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for name, pts in sweep.items():
-        pts = [p for p in pts if "not_applicable" not in p[1]]
-        if not pts:
-            continue
-        x = np.array([p[0] for p in pts])
-        for ax, key in zip(axes, ("violation_rate", "success_rate"), strict=True):
-            y = np.array([p[1][key] for p in pts])
-            ci = np.array([p[1][key + "_ci95"] for p in pts])
-            ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=name)
-    for ax, what in zip(axes, ("Ω violation (≤ r)", "success"), strict=True):
-        ax.axvline(1.0, color="gray", ls=":", lw=1)
-        ax.set(xlabel="sensing error / designed Δ", ylabel=f"{what} rate", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_savefig(fig, path)
+#: the panels of the error-scale figure: Ω violations and success
+SWEEP_PANELS = (("violation_rate", "Ω violation (≤ r)"), ("success_rate", "success"))
 
 
 def figure_head_on(path: Path, shields: Sequence[str], *, seed: int, **env_kwargs: Any) -> None:
-    """One panel per shield: the paper's head-on swap (Sec. V starts), exact sensing, goal
-    policy, with Ω of the avoidance design."""
+    """One panel per shield: the paper's head-on swap (Sec. V starts and sensing: delay,
+    noise and bias), goal policy, with Ω of the avoidance design for that sensing."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -247,7 +241,7 @@ def figure_head_on(path: Path, shields: Sequence[str], *, seed: int, **env_kwarg
     from train.figures import plot_trajectories
 
     env_kwargs = {"scenario": "paper", "terminate_on_success": False} | env_kwargs
-    config = make_config(sensing=Exact(), **env_kwargs)
+    config = make_config(**env_kwargs)
     d = design_for(config)
     fig, axes = plt.subplots(1, len(shields), figsize=(3.6 * len(shields), 4.2), squeeze=False)
     handles = []
@@ -258,9 +252,10 @@ def figure_head_on(path: Path, shields: Sequence[str], *, seed: int, **env_kwarg
                                  controller=ctl, r=d.r, record=1, n_scenes=1)  # fmt: skip
         handles = plot_trajectories(ax, res.trajectories[0], goals=res.goals[0], r=d.r,
                                     dt=config.dt, legend=False)  # fmt: skip
-        ax.set_title(f"{shield}: min {res.min_distance[0]:.2f} m", fontsize=9)
+        entered = " (enters Ω)" if res.min_distance[0] <= d.r else ""
+        ax.set_title(f"{shield}: min {res.min_distance[0]:.2f} m{entered}", fontsize=9)
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8)
-    fig.suptitle("the paper's head-on swap, exact sensing, goal policy")
+    fig.suptitle("the paper's head-on swap, its sensing (delay + noise + bias), goal policy")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     atomic_savefig(fig, path)
 
@@ -325,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         sweep = error_sweep(episodes=args.sweep_episodes, seed=args.seed,
                             scales=args.sweep_scales, shields=SHIELDS,
                             max_cycles=args.max_cycles)  # fmt: skip
-        figure_sweep(fig_dir / "compare_error_sweep.png", sweep)
+        ev.figure_error_sweep(fig_dir / "compare_error_sweep.png", sweep, SWEEP_PANELS)
         figure_head_on(fig_dir / "compare_head_on.png", SHIELDS, seed=args.seed)
         out["sweep"] = {k: [[s, v] for s, v in pts] for k, pts in sweep.items()}
     out["wall_s"] = time.perf_counter() - t0

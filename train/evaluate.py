@@ -884,21 +884,30 @@ def record_video(
         env.close()
 
 
-def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]]):
-    """Collision and Ω-violation rate (with 95% CIs) against the sensing-error scale."""
+#: the panels of :func:`figure_error_sweep` by default: (summary key, what it counts)
+SWEEP_PANELS = (("collision_rate", "collision (≤ r*)"), ("violation_rate", "Ω violation (≤ r)"))
+
+
+def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]],
+                       panels: Sequence[tuple[str, str]] = SWEEP_PANELS) -> None:  # fmt: skip
+    """One panel per (key, label) of ``panels``: that rate (with its 95% CI) of every run of
+    ``sweep`` against the sensing-error scale; a point marked ``not_applicable`` is left out."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
     for name, pts in sweep.items():
+        pts = [p for p in pts if "not_applicable" not in p[1]]
+        if not pts:
+            continue
         x = np.array([p[0] for p in pts])
-        for ax, key in zip(axes, ("collision_rate", "violation_rate"), strict=True):
+        for ax, (key, _) in zip(axes[0], panels, strict=True):
             y = np.array([p[1][key] for p in pts])
             ci = np.array([p[1][key + "_ci95"] for p in pts])
             ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=name)
-    for ax, what in zip(axes, ("collision (≤ r*)", "Ω violation (≤ r)"), strict=True):
+    for ax, (_, what) in zip(axes[0], panels, strict=True):
         ax.axvline(1.0, color="gray", ls=":", lw=1)
         ax.set(xlabel="sensing error / designed Δ", ylabel=f"{what} rate", ylim=(-0.02, 1.02))
         ax.legend(fontsize=8)
