@@ -248,12 +248,36 @@ def make_vec_env(
 
 
 class MarkTruncations(VecEnvWrapper):
-    """Add ``TimeLimit.truncated`` to a SuperSuit-built SB3 VecEnv's infos (DESIGN §5).
+    """Add SB3's ``TimeLimit.truncated`` to a SuperSuit-built SB3 VecEnv's infos (DESIGN §5).
 
-    SuperSuit 3.11's ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` reports a
-    time-limit end as a plain ``done``, so SB3 does not bootstrap it. A colav episode ends by
-    termination exactly when ``success`` or ``collision`` is 1 in the final info, so every
-    other ``done`` is a truncation; this wrapper says so.
+    SuperSuit 3.11 loses the termination/truncation distinction on two paths:
+
+    - ``SB3VecEnvWrapper.step_wait`` (what ``concat_vec_envs_v1(...,
+      base_class="stable_baselines3")`` returns) folds the per-slot ``terminations`` and
+      ``truncations`` arrays into one ``done`` and drops them, so SB3 sees no
+      ``TimeLimit.truncated`` and never bootstraps a time-limit end;
+    - the infos cannot recover it: at an episode end ``MarkovVectorEnv.step`` auto-resets
+      and returns ``{**step_info, **reset_info}`` per agent, so every key the reset infos
+      carry too (all of colav's: ``success``, ``collision``, ...) shows the *reset's* value
+      (``collision = success = 0`` at every end).
+
+    So this wrapper reads the flags, not the infos. It steps the gymnasium vector env under
+    ``SB3VecEnvWrapper`` itself (``ConcatVecEnv``, or ``ProcConcatVec`` for
+    ``num_cpus >= 2``), whose ``terminations`` / ``truncations`` are the PettingZoo
+    ``terminations`` / ``truncations`` dicts of the terminal step, taken before the reset.
+    At a ``done``, slot s gets ``TimeLimit.truncated = truncations[s] and not
+    terminations[s]`` (as SB3's ``DummyVecEnv`` sets it): a collision, or a success with
+    ``terminate_on_success``, is a termination (False, not bootstrapped); a ``max_cycles``
+    end is a truncation (True, bootstrapped from ``terminal_observation``). This is exact
+    for any N and number of copies and does not depend on what the infos hold. ``dones``
+    is returned as bool, as SB3's VecEnvs do.
+
+    At a ``done`` the env's own info keys still read the reset's values (SuperSuit's merge,
+    above); ``terminal_observation`` is the terminal step's. The native
+    :class:`ColavVecEnv` has neither issue.
+
+    :param venv: the VecEnv ``concat_vec_envs_v1(..., base_class="stable_baselines3")``
+        returned, unwrapped; SB3 wrappers (``VecMonitor``, ``VecNormalize``) go outside
 
     >>> import supersuit as ss
     >>> venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 4,
@@ -261,13 +285,28 @@ class MarkTruncations(VecEnvWrapper):
     >>> venv = MarkTruncations(venv)                                    # doctest: +SKIP
     """
 
+    def __init__(self, venv: VecEnv) -> None:
+        from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+        if not isinstance(venv, SB3VecEnvWrapper):
+            raise TypeError(
+                "MarkTruncations reads the terminations and truncations that SuperSuit's "
+                "SB3VecEnvWrapper drops, so it wraps the VecEnv that supersuit."
+                "concat_vec_envs_v1(..., base_class='stable_baselines3') returned, got "
+                f"{type(venv).__name__}: apply MarkTruncations first, other SB3 wrappers "
+                "around it"
+            )
+        super().__init__(venv)
+
     def reset(self):
         return self.venv.reset()
 
     def step_wait(self):
-        obs, rew, dones, infos = self.venv.step_wait()
-        for done, info in zip(dones, infos, strict=True):
-            if done:
-                ended = info.get("success", 0.0) or info.get("collision", 0.0)
-                info["TimeLimit.truncated"] = not ended
+        # what SB3VecEnvWrapper.step_wait calls, keeping the two arrays it drops
+        obs, rew, terminations, truncations, infos = self.venv.venv.step_wait()
+        terminated = np.asarray(terminations, dtype=bool)
+        truncated = np.asarray(truncations, dtype=bool)
+        dones = terminated | truncated
+        for s in np.flatnonzero(dones):
+            infos[s]["TimeLimit.truncated"] = bool(truncated[s] and not terminated[s])
         return obs, rew, dones, infos

@@ -1,5 +1,6 @@
 """Every front at N > 2: TorchRL (plain and shielded) and its MAPPO script, the BenchMARL
-task, RLlib (ParallelPettingZooEnv, train.rllib_ppo, RLlibPolicy) and SuperSuit + SB3.
+task, RLlib (ParallelPettingZooEnv, train.rllib_ppo, RLlibPolicy) and SuperSuit + SB3 (whose
+episode-end flags are checked at N = 2 too).
 
 Tiny budgets: these check that N agents reach each front with the right shapes, groups and
 infos, and that one training iteration runs — not that anything learns. The RLlib tests
@@ -13,6 +14,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from pettingzoo.utils import BaseParallelWrapper
 from torchrl.envs import check_env_specs
 
 import shields
@@ -236,20 +238,57 @@ def test_supersuit_sb3_trains_at_n_agents():
     assert model.num_timesteps >= 128
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="SuperSuit's MarkovVectorEnv merges the reset infos over the terminal step's "
-    "infos, so MarkTruncations (colav_env/vec_env.py) reads collision = success = 0 at every "
-    "episode end and marks a collision termination as a truncation (at N = 2 too)",
-)
-def test_supersuit_collision_is_a_termination_not_a_truncation():
-    venv = _supersuit(colav_v0.parallel_env(max_cycles=200, **OPTIONS), 1)
+class _Recorder(BaseParallelWrapper):
+    """The PettingZoo env under SuperSuit, reset to fixed ``options`` if given, keeping its
+    last step's terminations, truncations and infos: the ground truth that SuperSuit's
+    auto-reset overwrites in the infos it returns."""
+
+    def __init__(self, env, options: dict | None = None) -> None:
+        super().__init__(env)
+        self.options = options
+        self.last: tuple[dict, dict, dict] | None = None
+
+    def reset(self, seed=None, options=None):
+        return self.env.reset(seed=seed, options=self.options or options)
+
+    def step(self, actions):
+        out = self.env.step(actions)
+        self.last = out[2:]
+        return out
+
+
+@pytest.mark.parametrize("n", [2, N], ids=["N=2", f"N={N}"])
+@pytest.mark.parametrize("end", ["collision", "success", "time_limit"])
+def test_supersuit_collision_and_success_are_terminations_max_cycles_a_truncation(n, end):
+    """Through SuperSuit + MarkTruncations, SB3's ``TimeLimit.truncated`` at an episode end
+    is the PettingZoo env's ``truncation and not termination`` of the terminal step, slot by
+    slot: False at a collision or a success (not bootstrapped), True at max_cycles."""
+    goal = [[10.0 * i, 0.0] for i in range(n)]
+    options = {"q": goal, "goal": goal} if end == "success" else None  # start at rest on goal
+    max_cycles = 8 if end == "time_limit" else 200
+    env = colav_v0.parallel_env(max_cycles=max_cycles, n_agents=n, scenario="circle")
+    venv = _supersuit(_Recorder(env, options), 2)  # slot c*n + i is agent_i of copy c
     obs = venv.reset()
-    for t in range(200):  # noqa: B007 (t read after the loop)
-        obs, _, dones, infos = venv.step(toward_goal(obs))  # through the centre: a collision
+    for t in range(max_cycles):  # noqa: B007 (t read after the loop)
+        # toward the goals goes through the centre of the circle: a collision
+        act = toward_goal(obs) if end == "collision" else np.zeros((2 * n, 2), np.float32)
+        obs, _, dones, infos = venv.step(act)
         if dones.any():
             break
-    if not (dones.all() and t < 199):  # the setup, not the guarded behaviour: no xfail
-        raise RuntimeError(f"expected a collision before max_cycles, got dones {dones} at {t}")
-    assert not any(info["TimeLimit.truncated"] for info in infos)
+    # the setup, not the guarded behaviour: each copy ended as `end` says, on this step
+    copies = [c.par_env for c in venv.venv.venv.vec_envs]
+    agents = names(n)
+    for c in copies:
+        term, trunc, info = c.last
+        ended = {
+            "collision": all(term.values()) and any(info[a]["collision"] == 1 for a in agents),
+            "success": all(term.values()) and all(info[a]["success"] == 1 for a in agents),
+            "time_limit": all(trunc.values()) and t == max_cycles - 1,
+        }
+        if not (dones.all() and ended[end] and ended == {k: k == end for k in ended}):
+            raise RuntimeError(f"expected a {end} end, got dones {dones} at {t}: {c.last}")
+    expected = [c.last[1][a] and not c.last[0][a] for c in copies for a in agents]
+    assert [info["TimeLimit.truncated"] for info in infos] == expected
+    assert expected == [end == "time_limit"] * (2 * n)
+    assert all("terminal_observation" in info for info in infos)  # what SB3 bootstraps from
+    assert dones.dtype == bool  # as SB3's own VecEnvs return them

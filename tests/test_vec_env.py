@@ -194,6 +194,27 @@ def test_supersuit_path_with_truncation_fix():
     assert model.num_timesteps >= 128
 
 
+def test_mark_truncations_wraps_only_supersuits_sb3_vec_env():
+    """It reads the terminations and truncations under SuperSuit's SB3VecEnvWrapper; on any
+    other VecEnv (here: one SB3 wrapper in between) it would have none to read: refused."""
+    import supersuit as ss
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from colav_env.vec_env import MarkTruncations
+
+    venv = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(colav_v0.parallel_env()),
+        1,
+        num_cpus=0,
+        base_class="stable_baselines3",
+    )
+    MarkTruncations(venv)
+    with pytest.raises(TypeError, match="got VecMonitor: apply MarkTruncations first"):
+        MarkTruncations(VecMonitor(venv))
+    with pytest.raises(TypeError, match="got ColavVecEnv"):
+        MarkTruncations(make_vec_env(1))
+
+
 # ------------------------------------------------------------------ N agents
 @pytest.mark.parametrize("shield", [False, True])
 @pytest.mark.parametrize("scenario", ["circle", "random"])
