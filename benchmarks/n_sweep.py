@@ -208,9 +208,9 @@ def _stubs():
         pass
 
     @nb.njit(**inline)
-    def no_monitor(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, rel, p0, w0,
-                   a0):  # fmt: skip
-        pass
+    def no_monitor(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel, p0,
+                   w0, a0):  # fmt: skip
+        pass  # pd keeps the step's start: detection as at the step's start
 
     @nb.njit(**inline)
     def no_obs(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel):

@@ -128,8 +128,10 @@ Out = namedtuple("Out", "obs reward terminated truncated info diag")
 #: agent's M = N − 1 measured neighbours, stats (B, N, C), sv (B, N, max(C + memory, 1))
 #: (this substep's values, then the controller's memory, zeroed at reset), prev (B, 2, N, n)
 #: positions and velocities at a hold's start, amin (B, N) each agent's smallest distance
-#: to a neighbour over the step so far
-Scratch = namedtuple("Scratch", "vec agent uo u nbr det stats sv prev amin")
+#: to a neighbour over the step so far, pd (B, N, M) each agent's true distance to its m-th
+#: neighbour at the latest sample (written at a step's start and by the monitor after each
+#: substep, read by the next substep's detection: one square root per pair and substep)
+Scratch = namedtuple("Scratch", "vec agent uo u nbr det stats sv prev amin pd")
 # rows of Scratch.vec / .agent
 _D, _TMP, _REL, _P0, _W0, _A0 = 0, 1, 2, 3, 4, 5
 _G_BEFORE, _EXCEEDED, _AT_GOAL, _G_AFTER = 0, 1, 2, 3
@@ -149,6 +151,7 @@ def scratch(B: int, N: int, n: int, C: int, memory: int = 0) -> Scratch:
         np.zeros((B, N, max(C + memory, 1))),
         np.zeros((B, 2, N, n)),
         np.zeros((B, N)),
+        np.zeros((B, N, max(N - 1, 1))),
     )
 
 
@@ -201,11 +204,13 @@ def _nearest_measured(b, q, q_meas, i, n, rel):
 
 @inline
 def _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, reduce, stats, diag, amin,
-                 rel):  # fmt: skip
+                 pd, rel):  # fmt: skip
     """Start of scene b's step: accumulators zeroed (a minimum's set to 1e300), objective
-    controls u^o and the distances to goal before the step."""
+    controls u^o, the distances to goal before the step and between the agents (pd)."""
     N, n = q.shape[1], q.shape[2]
     for i in range(N):
+        for m in range(N - 1):
+            pd[b, i, m] = _distance(b, q, i, neighbour(i, m), n, rel)
         exceeded[i] = 0.0
         amin[b, i] = 1e300  # finite: the kernels assume no inf operands
         for c in range(stats.shape[2]):
@@ -235,17 +240,17 @@ _control = None  # the controller: bound per controller by kernels_for
 
 
 def _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u, x, det, sv,
-                   stats, diag, prev, rel):  # fmt: skip
-    """Steps 1–2 of a substep of scene b: every agent's control, then the ZOH step into
-    history slot ``slot``. The hold's start (q, v) goes to prev for the monitor."""
+                   stats, diag, prev, pd):  # fmt: skip
+    """Steps 1–2 of a substep of scene b: every agent's control (neighbour j detected while
+    its true distance pd ≤ R_i), then the ZOH step into history slot ``slot``. The hold's
+    start (q, v) goes to prev for the monitor."""
     N, n = q.shape[1], q.shape[2]
     for i in range(N):
         m2 = 0.0
         for m in range(N - 1):  # agent i's measured relative position of its m-th neighbour
             for k in range(n):
                 x[b, m, k] = q[b, i, k] - q_meas[b, i, m, k]
-            dist = _distance(b, q, i, neighbour(i, m), n, rel)
-            det[b, m] = 1.0 if dist <= Rdet[i] else 0.0
+            det[b, m] = 1.0 if pd[b, i, m] <= Rdet[i] else 0.0
             x2 = 0.0
             for k in range(n):
                 x2 += x[b, m, k] * x[b, m, k]
@@ -293,16 +298,19 @@ def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
 
 
 @inline
-def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, rel, p0, w0,
+def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel, p0, w0,
                    a0):  # fmt: skip
     """Step 4 of a substep of scene b (after its measurement): the run-time checks and, for
-    every pair, the exact smallest distance over the hold just taken (from its start in
-    prev and the held u), into each agent's running minimum amin."""
+    every pair, the distance at the new sample (into pd) and the exact smallest distance
+    over the hold just taken (from its start in prev and the held u), into each agent's
+    running minimum amin."""
     N, n = q.shape[1], q.shape[2]
     _check_scene(b, q, v, q_meas, bound, n, exceeded, diag)
     for i in range(N):
         for j in range(i + 1, N):
             pmin = _distance(b, q, i, j, n, rel)
+            pd[b, i, j - 1] = pmin  # j is agent i's neighbour j − 1 (j > i), i is j's i-th
+            pd[b, j, i] = pmin
             for k in range(n):
                 p0[k] = prev[b, 0, i, k] - prev[b, 0, j, k]
                 w0[k] = prev[b, 1, i, k] - prev[b, 1, j, k]
@@ -464,7 +472,7 @@ def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
     mu_bar, Rdet, w, S, hsub, r_star, r_cost, goal_tol, speed_tol, term, cycles, k_obs, obs_id = par
     cpar, reduce = ctl
     obs, reward, terminated, truncated, info, diag = out
-    vec, agent, uo, u, nbr, det, stats, sv, prev, amin = sc
+    vec, agent, uo, u, nbr, det, stats, sv, prev, amin, pd = sc
     B, n, H = q.shape[0], q.shape[2], hist.shape[1]
     for b in nb.prange(B):
         d, tmp, rel = vec[b, _D], vec[b, _TMP], vec[b, _REL]
@@ -472,15 +480,15 @@ def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
         g_before, exceeded = agent[b, _G_BEFORE], agent[b, _EXCEEDED]
         at_goal, g_after = agent[b, _AT_GOAL], agent[b, _G_AFTER]
         _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, reduce, stats, diag,
-                     amin, rel)  # fmt: skip
+                     amin, pd, rel)  # fmt: skip
         for sub in range(S):
             slot = (ptr + sub + 1) % H
             _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u, nbr,
-                           det, sv, stats, diag, prev, rel)  # fmt: skip
+                           det, sv, stats, diag, prev, pd)  # fmt: skip
             measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, rng, q_meas,
                           err_norm, d, tmp)  # fmt: skip
-            _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, rel, p0,
-                           w0, a0)  # fmt: skip
+            _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel,
+                           p0, w0, a0)  # fmt: skip
         both = _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_goal,
                           w, goal_tol, speed_tol, r_star, term, cycles, reward, terminated,
                           truncated, rel)  # fmt: skip
@@ -496,7 +504,7 @@ def _control_rows(slot, st, par, ctl, out, sc):
     for b in range(q.shape[0]):
         _control_scene(b, slot, q, v, q_meas, hist, par.Rdet, par.hsub, ctl.par, ctl.reduce,
                        sc.uo, sc.u, sc.nbr, sc.det, sc.sv, sc.stats, out.diag, sc.prev,
-                       sc.vec[b, _REL])  # fmt: skip
+                       sc.pd)  # fmt: skip
 
 
 @jit
@@ -505,7 +513,7 @@ def begin_rows(st, actions, par, ctl, out, sc):
     q = st.q
     for b in range(q.shape[0]):
         _begin_scene(b, q, st.goal, actions, par.mu_bar, sc.uo, sc.agent[b, _G_BEFORE],
-                     sc.agent[b, _EXCEEDED], ctl.reduce, sc.stats, out.diag, sc.amin,
+                     sc.agent[b, _EXCEEDED], ctl.reduce, sc.stats, out.diag, sc.amin, sc.pd,
                      sc.vec[b, _REL])  # fmt: skip
 
 
@@ -514,7 +522,7 @@ def monitor_rows(st, sens, par, out, sc):
     """:func:`_monitor_scene` for every scene (the Python-sensing path)."""
     for b in range(st.q.shape[0]):
         _monitor_scene(b, st.q, st.v, st.q_meas, sc.u, sens.bound, par.hsub, sc.amin,
-                       sc.agent[b, _EXCEEDED], out.diag, sc.prev, sc.vec[b, _REL],
+                       sc.agent[b, _EXCEEDED], out.diag, sc.prev, sc.pd, sc.vec[b, _REL],
                        sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0])  # fmt: skip
 
 
