@@ -34,10 +34,8 @@ runs the per-neighbour measurement loop).
 ``--phases`` times the fused step kernel itself on one thread: whole, and rebuilt here
 without one piece at a time (the law — the env's damped u^o instead —, the per-neighbour
 measurement loop, the all-pairs hold monitor with its error check, the observations and
-infos), each run from the same state; a piece's share is (whole − without) / whole. And the
-step with the measurement loop's per-pair call inlined by hand (bit-identical,
-``benchmarks/measure_inline.py``). The variants are compiled in the run, uncached (~1 min
-each).
+infos), each run from the same state; a piece's share is (whole − without) / whole. The
+variants are compiled in the run, uncached (~1 min each).
 
 ``--scenario``: ``circle`` (default; N agents evenly on a circle whose radius grows with N,
 bound for the antipodes) or ``random`` (whose whole-scene rejection draw fails from N = 16 on
@@ -185,9 +183,6 @@ VARIANTS = (
     ("without sensing (q_meas kept)", ("measure_scene",)),
     ("without the monitor", ("_monitor_scene",)),
     ("without obs and infos", ("_obs_scene", "_info_scene")),
-    # not a removal: measure_scene with _measure_agent's body in its loop, bit-identical
-    # (benchmarks/measure_inline.py); what the step would cost with that loop written so
-    ("measure loop inlined by hand", ("measure_scene:hand",)),
 )
 
 
@@ -221,15 +216,8 @@ def _stubs():
                 reduce, stats, info, rel):  # fmt: skip
         pass
 
-    from measure_inline import HAND_INLINED
-
-    from colav_env import sensing_terms
-
-    g = dict(vars(sensing_terms), nb=nb)
-    exec(HAND_INLINED, g)
     return {"_control": damped, "measure_scene": no_measure, "_monitor_scene": no_monitor,
-            "_obs_scene": no_obs, "_info_scene": no_info,
-            "measure_scene:hand": g["measure_scene"]}  # fmt: skip
+            "_obs_scene": no_obs, "_info_scene": no_info}  # fmt: skip
 
 
 def variant_kernel(control, stubbed: tuple[str, ...], tag: str):
@@ -408,17 +396,15 @@ def main(argv: list[str] | None = None) -> int:
                                                for n in names))  # fmt: skip
     if a.phases:
         print("\ncolav's fused step on one thread, whole and without each piece (ms per step; "
-              "the piece's share = (whole - without) / whole), and with the measurement loop "
-              "inlined by hand:")  # fmt: skip
+              "the piece's share = (whole - without) / whole):")  # fmt: skip
         labels = [label for label, _ in VARIANTS]
         print(f"{'N':>4s} " + " ".join(f"{label:>30s}" for label in labels))
         for row in rows:
             prof = row["phases_ms_per_step"]
             whole = prof[labels[0]]
             cells = [f"{whole:.1f}"] + [
-                f"{prof[x]:.1f} ({(whole - prof[x]) / whole:+.0%})" for x in labels[1:-1]
+                f"{prof[x]:.1f} ({(whole - prof[x]) / whole:+.0%})" for x in labels[1:]
             ]
-            cells.append(f"{prof[labels[-1]]:.1f} ({whole / prof[labels[-1]]:.2f}x faster)")
             print(f"{row['N']:4d} " + " ".join(f"{c:>30s}" for c in cells))
     if a.json:
         out = {

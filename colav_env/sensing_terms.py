@@ -139,48 +139,16 @@ def neighbour(i, m):
 
 
 @inline
-def _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, e, ub,
-                   rel):  # fmt: skip
-    """Error d (n,) of agent i's measurement of agent j in scene b, drawing from state.
-
-    ``e`` (n,), ``ub`` (n + 2,) and ``rel`` (n,) are scratch: one term's error, its uniforms,
-    a relative position (views of the caller's ``tmp``, made once per scene: views made here,
-    once per pair, cost their reference counting at every call — 1.3x on the whole step at
-    N = 2, ``benchmarks/n_sweep.py --phases``)."""
-    for k in range(n):
-        d[k] = 0.0
-    for t in range(types.shape[1]):
-        kind = types[i, t]
-        if kind < 0:
-            break
-        c = coef[i, t]
-        if kind == T_DELAY:
-            slot = (ptr - kdel[i, t]) % H
-            for k in range(n):
-                d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
-        elif kind == T_NOISE:
-            for k in range(n_uniform_of(n)):
-                ub[k] = next_uniform(state, b)
-            _ball_point(ub, n, fpar[i, t, 0], e)
-            for k in range(n):
-                d[k] += c * e[k]
-        elif kind == T_BIAS:
-            for k in range(n):
-                d[k] += c * fpar[i, t, 2 + k]
-        else:  # tangent / far adversary
-            for k in range(n):
-                rel[k] = q[b, i, k] - q[b, j, k]
-            _adversary_error(rel, n, fpar[i, t, 0], kind == T_FAR, fpar[i, t, 1], e)
-            for k in range(n):
-                d[k] += c * e[k]
-
-
-@inline
 def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
                    d, tmp):  # fmt: skip
     """Every agent's fresh measurement of every neighbour in scene b into q_meas (B, N, M, n).
 
-    ``tmp`` (3n + 2,) is scratch: one term's error, its uniforms, a relative position."""
+    ``d`` (n,) holds one pair's error; ``tmp`` (3n + 2,) is scratch: one term's error, its
+    uniforms, a relative position. The per-pair body is written in the loop, not called, and
+    the views are made once here: an ``inline="always"`` helper of this many array arguments
+    cost its argument handling at each of the N(N − 1) calls per substep when this loop is
+    compiled on its own (``measure_kernel``: 108 -> 42 ns per pair at N = 16, paper sensing;
+    inside the fused step kernel the two forms ran alike)."""
     N = q.shape[1]
     e = tmp[0:n]
     ub = tmp[n : 2 * n + 2]
@@ -188,8 +156,32 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
     for i in range(N):
         for m in range(N - 1):
             j = neighbour(i, m)
-            _measure_agent(i, j, b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, d, e,
-                           ub, rel)  # fmt: skip
+            for k in range(n):
+                d[k] = 0.0
+            for t in range(types.shape[1]):
+                kind = types[i, t]
+                if kind < 0:
+                    break
+                c = coef[i, t]
+                if kind == T_DELAY:
+                    slot = (ptr - kdel[i, t]) % H
+                    for k in range(n):
+                        d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
+                elif kind == T_NOISE:
+                    for k in range(n_uniform_of(n)):
+                        ub[k] = next_uniform(state, b)
+                    _ball_point(ub, n, fpar[i, t, 0], e)
+                    for k in range(n):
+                        d[k] += c * e[k]
+                elif kind == T_BIAS:
+                    for k in range(n):
+                        d[k] += c * fpar[i, t, 2 + k]
+                else:  # tangent / far adversary
+                    for k in range(n):
+                        rel[k] = q[b, i, k] - q[b, j, k]
+                    _adversary_error(rel, n, fpar[i, t, 0], kind == T_FAR, fpar[i, t, 1], e)
+                    for k in range(n):
+                        d[k] += c * e[k]
             for k in range(n):
                 q_meas[b, i, m, k] = q[b, j, k] + d[k]
 
