@@ -2,6 +2,8 @@
 
     python benchmarks/n_sweep.py [--ns 2 4 8 16 32 64] [--agents 16384] [--scenario circle]
                                  [--R 7.0] [--seconds 1.0] [--repeats 5] [--split] [--json OUT]
+                                 [--figure PNG]
+    python benchmarks/n_sweep.py --replot OUT.json --figure PNG   # an earlier run's figure
 
 For each N: B = ``--agents`` // N scenes (B·N ≈ 16384 agents), and in the same run, one
 timing after the other in each repeat (round-robin, so a change in load hits both alike):
@@ -293,6 +295,40 @@ def warm_numba_cache(a) -> float:
     return time.perf_counter() - t0
 
 
+def scaling_figure(rows: list[dict], path: Path, machine: str) -> None:
+    """The run's scaling curve into ``path``: agent-steps/s of colav's shielded VecEnv and
+    of VMAS navigation against N (log-log, B·N fixed), and their ratio."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = [r["N"] for r in rows]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax.loglog(ns, [r["colav_agent_steps_per_s"] for r in rows], "o-",
+              label="colav VecEnv (shield, paper sensing, 10 substeps)")  # fmt: skip
+    vm = [r for r in rows if "vmas_agent_steps_per_s" in r]
+    if vm:
+        ax.loglog([r["N"] for r in vm], [r["vmas_agent_steps_per_s"] for r in vm], "s-",
+                  label="VMAS navigation (CPU)")  # fmt: skip
+        ax2.semilogx([r["N"] for r in vm], [r["ratio"] for r in vm], "o-", color="C2")
+        ax2.axhline(1.0, color="0.5", lw=0.8, ls=":")
+    for a_ in (ax, ax2):
+        a_.set_xscale("log", base=2)
+        a_.set_xticks(ns, [str(n) for n in ns])
+        a_.set_xlabel("agents per scene N (B·N fixed)")
+        a_.grid(alpha=0.3)
+    ax.set_ylabel("agent-steps/s")
+    ax.legend(fontsize=8)
+    ax2.set_ylabel("colav / VMAS agent-steps/s")
+    ax2.set_ylim(bottom=0)
+    fig.suptitle(machine, fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--ns", type=int, nargs="+", default=[2, 4, 8, 16, 32, 64])
@@ -312,7 +348,17 @@ def main(argv: list[str] | None = None) -> int:
                    help="torch thread counts VMAS is timed at (default: 1 and the CPU count; "
                         "none: no VMAS)")  # fmt: skip
     p.add_argument("--json", type=Path)
+    p.add_argument("--figure", type=Path, help="the scaling curve of this run (PNG)")
+    p.add_argument("--replot", type=Path, metavar="JSON",
+                   help="no timing: draw --figure from an earlier run's --json")  # fmt: skip
     a = p.parse_args(argv)
+    if a.replot is not None:
+        if a.figure is None:
+            p.error("--replot draws a figure: give --figure too")
+        earlier = json.loads(a.replot.read_text())
+        scaling_figure(earlier["rows"], a.figure, earlier["machine"])
+        print(f"wrote {a.figure} from {a.replot}")
+        return 0
     if min(a.ns) < 2 or a.agents < max(a.ns) or a.repeats < 1:
         p.error("need every N >= 2, --agents >= max N and --repeats >= 1")
     if a.vmas_threads is None:
@@ -406,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{prof[x]:.1f} ({(whole - prof[x]) / whole:+.0%})" for x in labels[1:]
             ]
             print(f"{row['N']:4d} " + " ".join(f"{c:>30s}" for c in cells))
+    if a.figure:
+        scaling_figure(rows, a.figure, machine_line())
+        print(f"wrote {a.figure}")
     if a.json:
         out = {
             "machine": machine_line(),
