@@ -22,7 +22,8 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m train.demo --out $(OUT)
 
-# the N-agent experiment (issue 12): longer than the main job, so a target of its own
+# the N-agent experiment (issue 12): ~8 min more; a target of its own, so that the main job
+# stays within its 20-minute budget on slower machines
 demo-n: $(STAMP)
 	$(PY) -m train.n_agents --out $(OUT)/n_agents
 

@@ -1,7 +1,7 @@
 """The N-agent experiment: one shared PPO policy trained at N = 4 on the circle, behind the
 shield and without it, evaluated at N = 4, 8 and 16.
 
-    python -m train.n_agents --out results/n_agents          # the full run (1-2 h on 2 cores)
+    python -m train.n_agents --out results/n_agents          # the full run (~8 min on 2 cores)
     python -m train.n_agents --out /tmp/quick --timesteps 50000 --episodes 50 --eval-n 4 8
 
 What it does, in order:
