@@ -147,8 +147,9 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
     uniforms, a relative position. The per-pair body is written in the loop, not called, and
     the views are made once here: an ``inline="always"`` helper of this many array arguments
     cost its argument handling at each of the N(N − 1) calls per substep when this loop is
-    compiled on its own (``measure_kernel``: 108 -> 42 ns per pair at N = 16, paper sensing;
-    inside the fused step kernel the two forms ran alike)."""
+    compiled on its own (``measure_kernel``: 108 -> 42 ns per pair at N = 16, paper sensing,
+    timed by ``benchmarks/measure_inline.py`` — in git before commit c1269f3, which removed
+    it with the helper; inside the fused step kernel the two forms ran alike)."""
     N = q.shape[1]
     e = tmp[0:n]
     ub = tmp[n : 2 * n + 2]
