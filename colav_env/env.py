@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,12 @@ from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
 from colav_env.step import BASE_INFO
 
-__all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "validate_actions"]
+__all__ = ["ColavParallelEnv", "BASE_INFO_KEYS", "validate_actions", "TRAIL_STEPS"]
+
+#: the most positions the render trail keeps: the last ``TRAIL_STEPS`` policy steps (100 s
+#: at the default 0.05 s step, longer than any default episode); an env without a
+#: ``render_mode`` keeps none, so a long episode's memory does not grow with its length
+TRAIL_STEPS = 2000
 
 #: info keys of the plain env, present at reset and at every step, each a float (a
 #: controller adds its own, :attr:`colav_env.controller.Controller.info_keys`)
@@ -147,6 +153,12 @@ class ColavParallelEnv(ParallelEnv):
     agent (``mu``, ``k`` or ``eta``, ``R``, ``sensing``). Defaults: the paper's Sec. V; for
     N agents agent i is the paper's agent i mod 2.
 
+    ## Rendering
+    ``render_mode="rgb_array"`` returns a frame (H, W, 3) uint8, ``"human"`` shows it in a
+    matplotlib window at every step. The frame draws each agent's trail: its positions over
+    the last :data:`TRAIL_STEPS` policy steps at most (older ones are dropped). Without a
+    ``render_mode`` no trail is kept.
+
     ## Version history
     * v0: initial release; ``min_distance``/``collision``/``cost`` exact between samples and
       the ``sensing_bound_exceeded`` info added (the shield's design covers the hold); N
@@ -193,7 +205,9 @@ class ColavParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(
             -np.inf, np.inf, (self.config.n_agents * 3 * n,), dtype=np.float32
         )
-        self._trail: list[np.ndarray] = []
+        # past positions (N, n) for the renderer, oldest first; bounded, and only kept when
+        # rendering (without a render_mode it stays empty)
+        self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_STEPS)
         self._viewer = None
         self._collided = False
 
@@ -245,7 +259,8 @@ class ColavParallelEnv(ParallelEnv):
             self.core.rng_state = saved
             raise
         self.agents = list(self.possible_agents)
-        self._trail = [self.core.q[0].copy()]
+        self._trail.clear()
+        self._remember_positions()
         self._collided = False
         info = self.core.reset_info()
         return self._obs(), self._infos(info)
@@ -255,7 +270,7 @@ class ColavParallelEnv(ParallelEnv):
             raise RuntimeError("the episode is over: call reset() before step()")
         a = validate_actions(actions, self.agents, self.config.n_dof)
         out = self.core.step(a[None])
-        self._trail.append(self.core.q[0].copy())
+        self._remember_positions()
         self._collided = bool(out.info["collision"][0, 0])
         obs = self._obs(out.obs)
         rewards = {agent: float(out.reward[0, i]) for i, agent in enumerate(self.agents)}
@@ -269,6 +284,11 @@ class ColavParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terms, truncs, infos
+
+    def _remember_positions(self) -> None:
+        """Append the current positions to the render trail (only when rendering)."""
+        if self.render_mode is not None:
+            self._trail.append(self.core.q[0].copy())
 
     def _obs(self, obs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         obs = self.core.observations() if obs is None else obs
