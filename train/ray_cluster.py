@@ -70,6 +70,7 @@ __all__ = [
     "RAY_NOISE",
     "quiet_ray_logs",
     "init_ray",
+    "RayStartTimeout",
     "ray_session",
     "chunk_bounds",
     "concat_results",
@@ -253,7 +254,7 @@ def init_ray(
         os.environ.setdefault("RAY_COLOR_PREFIX", "0")
     if address is None:
         _undo_token_auth_for_address()
-        with _loopback_only():
+        with _loopback_only(), _start_timeout_is_one_line(None):
             ray.init(
                 address="local",
                 num_cpus=num_cpus or os.cpu_count() or 1,
@@ -269,11 +270,52 @@ def init_ray(
     runtime_env = _runtime_env(env_vars=env_vars, ship_code=ship_code)
     _token_auth_for_address()
     if _is_loopback(address):
-        with _loopback_only():
+        with _loopback_only(), _start_timeout_is_one_line(address):
             ray.init(address=address, runtime_env=runtime_env)
         _check_loopback()
     else:
-        ray.init(address=address, runtime_env=runtime_env)
+        with _start_timeout_is_one_line(address):
+            ray.init(address=address, runtime_env=runtime_env)
+
+
+class RayStartTimeout(ConnectionError):
+    """Ray did not start (or join) its node in time: a loaded machine, or a cluster that is
+    not up. The CLIs print it as one line and exit 2 (a ``ConnectionError``:
+    :meth:`train.cli.Interrupts.run`)."""
+
+
+def _is_start_timeout(exc: BaseException) -> bool:
+    """Whether ``exc`` is Ray's report that its node did not come up in time: a bare
+    ``Exception("The current node timed out during startup ...")`` (the raylet did not
+    register within 30 s), a ``TimeoutError("Timed out after ... waiting for node to
+    startup")`` or a ``RuntimeError("Timed out waiting for node info ...")`` (Ray 2.60)."""
+    return isinstance(exc, TimeoutError) or "timed out" in str(exc).lower()
+
+
+@contextlib.contextmanager
+def _start_timeout_is_one_line(address: str | None) -> Iterator[None]:
+    """Turn Ray's start-up timeout (:func:`_is_start_timeout`) into a
+    :class:`RayStartTimeout` with the advice, after shutting down what Ray had started; any
+    other error goes on as it was."""
+    import ray
+
+    try:
+        yield
+    except Exception as exc:  # Ray raises a bare Exception for a node start-up timeout
+        if not _is_start_timeout(exc):
+            raise
+        ray.shutdown()  # the half-started node's processes
+        said = " ".join(str(exc).split())
+        said = said if len(said) <= 160 else said[:157] + "..."
+        if address is None:
+            what = "the local Ray cluster did not start in time"
+            advice = ("retry when the machine is less loaded, or run without --ray (the same "
+                      "totals, locally)")  # fmt: skip
+        else:
+            what = f"joining the Ray cluster at {address} timed out"
+            advice = ("check that the cluster is up and not overloaded (ray status), then "
+                      "retry, or run without --ray")  # fmt: skip
+        raise RayStartTimeout(f"{what} ({type(exc).__name__}: {said}); {advice}") from None
 
 
 @contextlib.contextmanager

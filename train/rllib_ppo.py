@@ -491,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(argv)
         path = train(args)
-    except ValueError as exc:
+    except (ValueError, ConnectionError) as exc:  # bad input; a Ray start that timed out
         print(f"train.rllib_ppo: {exc}", file=sys.stderr)
         return 2
     print(f"checkpoint: {path}")
