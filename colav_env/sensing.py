@@ -61,9 +61,11 @@ from colav_env.sensing_terms import (
     T_BIAS,
     T_DELAY,
     T_FAR,
+    T_GREEDY,
     T_NOISE,
     T_TANGENT,
     adversary_rows,
+    greedy_rows,
     noise_rows,
 )
 
@@ -342,8 +344,14 @@ class TangentAdversary:
     ``mode="far"`` instead reports the other agent ``radius`` farther away (``d = −Δ e``),
     delaying the avoidance as long as the bound allows.
 
+    ``mode="greedy"`` reports the other agent at the point of its error ball farthest from
+    the observer's straight path ahead (the ray q_i + σ q̇_i/‖q̇_i‖, σ ≥ 0): moved Δ off the
+    line when it is ahead, straight away when it is behind or the observer is at rest. It
+    makes every neighbour look out of the way of where the observer is going (the attack on
+    a rule that checks the observer's own path, :mod:`shields.crowd`).
+
     :param radius: Δ contribution [m], >= 0
-    :param mode: ``"tangent"`` or ``"far"``
+    :param mode: ``"tangent"``, ``"far"`` or ``"greedy"``
     :param side: +1 or -1, which way the tangent error rotates the measurement
     """
 
@@ -353,8 +361,10 @@ class TangentAdversary:
 
     def __post_init__(self) -> None:
         _nonneg_finite("TangentAdversary.radius", self.radius)
-        if self.mode not in ("tangent", "far"):
-            raise ValueError(f"TangentAdversary.mode must be 'tangent' or 'far', got {self.mode!r}")
+        if self.mode not in ("tangent", "far", "greedy"):
+            raise ValueError(
+                f"TangentAdversary.mode must be 'tangent', 'far' or 'greedy', got {self.mode!r}"
+            )
         if self.side not in (1, -1):
             raise ValueError(f"TangentAdversary.side must be +1 or -1, got {self.side!r}")
 
@@ -370,6 +380,10 @@ class TangentAdversary:
     def error(self, ctx: SensingContext) -> np.ndarray:
         rel = np.ascontiguousarray(ctx.q_self - ctx.q_other, dtype=float)
         out = np.empty_like(rel)  # the compiled core's own formula
+        if self.mode == "greedy":
+            vel = np.ascontiguousarray(np.broadcast_to(ctx.v_self, rel.shape), dtype=float)
+            greedy_rows(-rel, vel, self.radius, float(self.side), out)
+            return out
         adversary_rows(rel, self.radius, self.mode == "far", float(self.side), out)
         return out
 
@@ -404,7 +418,7 @@ def compile_sensing(model, n: int, h: float, coef: float = 1.0) -> list[tuple]:
         model.n_uniform(n)  # checks the dimension
         return [(T_BIAS, coef, 0, 0.0, np.asarray(model.offset, float), 0.0, 0)]
     if isinstance(model, TangentAdversary):
-        kind = T_TANGENT if model.mode == "tangent" else T_FAR
+        kind = {"tangent": T_TANGENT, "far": T_FAR, "greedy": T_GREEDY}[model.mode]
         return [(kind, coef, 0, 0.0, None, model.radius, model.side)]
     if isinstance(model, Sum):
         return [t for m in model.models for t in compile_sensing(m, n, h, coef)]

@@ -3,8 +3,8 @@
 A model is flattened into *terms* (:func:`colav_env.sensing.compile_sensing`): each a
 delay (``T_DELAY``: the observed agent's position k substeps ago from the history), a
 uniform-ball noise (``T_NOISE``), a constant bias (``T_BIAS``) or an adversary
-(``T_TANGENT``, ``T_FAR``), with a coefficient (``Scaled``) — a ``Sum`` is its terms in
-order. :func:`measure_scene` adds the terms of every agent's model. The NumPy forms of the
+(``T_TANGENT``, ``T_FAR``, ``T_GREEDY``), with a coefficient (``Scaled``) — a ``Sum`` is its
+terms in order. :func:`measure_scene` adds the terms of every agent's model. The NumPy forms of the
 models (``UniformNoise.error``, ``TangentAdversary.error``) call :func:`noise_rows` and
 :func:`adversary_rows`, so each formula exists once.
 
@@ -30,17 +30,19 @@ __all__ = [
     "T_BIAS",
     "T_TANGENT",
     "T_FAR",
+    "T_GREEDY",
     "MAX_TERMS",
     "n_uniform_of",
     "noise_rows",
     "adversary_rows",
+    "greedy_rows",
     "neighbour",
     "measure_scene",
     "err_norms",
     "measure_kernel",
 ]
 
-T_DELAY, T_NOISE, T_BIAS, T_TANGENT, T_FAR = 0, 1, 2, 3, 4
+T_DELAY, T_NOISE, T_BIAS, T_TANGENT, T_FAR, T_GREEDY = 0, 1, 2, 3, 4, 5
 #: most terms one agent's model may flatten into
 MAX_TERMS = 8
 
@@ -115,6 +117,49 @@ def _adversary_error(rel, n, delta, far, side, out):
 
 
 @jit
+def _greedy_error(rel, vel, n, delta, side, out):
+    """The error of :class:`colav_env.sensing.TangentAdversary` ``mode="greedy"`` into out
+    (n,): the point of the error ball farthest from the observer's straight path ahead,
+    i.e. the measurement moved Δ off the ray q_i + σ v̂_i (σ ≥ 0). rel = q_j − q_i
+    (overwritten), vel = q̇_i. Observed agent behind the observer, or an observer at rest:
+    straight away from it (the far error, sign reversed: rel points to j). Ahead on the line
+    itself: Δ along the perpendicular of :func:`_adversary_error` (turned by ``side``)."""
+    vn = norm_plain(vel, n)
+    along = 0.0
+    if vn > 0:
+        for k in range(n):
+            along += rel[k] * vel[k] / vn
+    if along <= 0.0:
+        dist = norm_plain(rel, n)
+        for k in range(n):
+            out[k] = delta * rel[k] / dist if dist > 0 else (delta if k == 0 else 0.0)
+        return
+    for k in range(n):
+        rel[k] = rel[k] - along * vel[k] / vn  # the offset from the line
+    pn = norm_plain(rel, n)
+    if pn > 0:
+        for k in range(n):
+            out[k] = delta * rel[k] / pn
+        return
+    for k in range(n):  # on the line: any perpendicular, the tangent adversary's
+        rel[k] = -vel[k] / vn
+    _adversary_error(rel, n, 1.0, False, side, out)  # d = e/D + √(1 − 1/D²)p at D = 1: p
+    for k in range(n):
+        out[k] = delta * out[k]
+
+
+@jit
+def greedy_rows(rel, vel, delta, side, out):
+    """:func:`_greedy_error` for rows rel = q_j − q_i, vel = q̇_i (B, n) (not modified)."""
+    n = rel.shape[1]
+    tmp = np.empty(n)
+    for b in range(rel.shape[0]):
+        for k in range(n):
+            tmp[k] = rel[b, k]
+        _greedy_error(tmp, vel[b], n, delta, side, out[b])
+
+
+@jit
 def noise_rows(u, n, rho, out):
     """:func:`_ball_point` for each row of u (B, n_uniform) into out (B, n)."""
     for b in range(u.shape[0]):
@@ -177,6 +222,12 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
                 elif kind == T_BIAS:
                     for k in range(n):
                         d[k] += c * fpar[i, t, 2 + k]
+                elif kind == T_GREEDY:
+                    for k in range(n):
+                        rel[k] = q[b, j, k] - q[b, i, k]
+                    _greedy_error(rel, v[b, i], n, fpar[i, t, 0], fpar[i, t, 1], e)
+                    for k in range(n):
+                        d[k] += c * e[k]
                 else:  # tangent / far adversary
                     for k in range(n):
                         rel[k] = q[b, i, k] - q[b, j, k]
