@@ -153,13 +153,29 @@ def hypothesis_problems(
 ) -> list[str]:
     """The hypotheses of Theorem 4.1 that an env with ``config`` and design ``d`` violates.
 
-    Checked: Δ_i(env) ≤ Δ_i(design); μ_i, η_i of the design are the env's;
+    Checked: the design itself (:meth:`shields.Design.verify`: its derived k_i, r̄_i and h_i
+    recomputed from θ_i, r, ε and its specification and compared, and (9), (10) / (S1)
+    re-checked, so a record whose stored numbers were edited is refused by name);
+    Δ_i(env) ≤ Δ_i(design); μ_i, η_i of the design are the env's;
     R_i > r̄_i + Δ_i; r ≥ r*; both agents shielded; and the env's zero-order hold
     h = dt/substeps: the design must have been solved for a hold at least h and satisfy the
     sampled-data condition at h itself (``docs/sampled_data.md``). (Starts are checked at
     reset.)
     """
+    if not isinstance(d, Design):
+        raise TypeError(
+            f"design must be a shields.Design (design_for(env), shields.design(...) or "
+            f"Design.from_dict(record)), got {type(d).__name__}"
+        )
+    if d.n_agents != config.n_agents:
+        raise InfeasibleDesignError(
+            f"the design is for {d.n_agents} agents but the env has {config.n_agents}"
+        )
     out = []
+    try:
+        d.verify()
+    except InfeasibleDesignError as exc:
+        out.append(f"the design does not verify (Design.verify): {exc}")
     h = config.hold
     if h > d.hold * (1 + 1e-12):
         out.append(

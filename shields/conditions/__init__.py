@@ -75,7 +75,7 @@ import dataclasses
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +83,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
+from shields.conditions._inputs import (
+    Agents,
+    InfeasibleDesignError,
+    as_agents,
+    as_scalar,
+    as_shares,
+    check_hold_margin,
+    check_inputs,
+    check_k_hold,
+    others_max,
+)
 from shields.conditions.crosstalk import RHO_LIMIT, largest_crosstalk, tolerance
 from shields.conditions.sampled import certified_slack, minimal_window
 
@@ -100,8 +111,6 @@ __all__ = [
 ]
 
 Array = NDArray[np.floating]
-#: One value per agent (length N >= 2; the paper's pairs are N = 2).
-Agents = tuple[float, ...]
 Pair = Agents  # the name from the two-agent solver
 
 #: The ``objective`` string of designs whose r was chosen by :func:`design` (``r=None``).
@@ -113,13 +122,6 @@ OBJECTIVE_MINIMAX = (
 # r grid for the global scan before the bounded refinement of the objective (θ_i(r) itself
 # is exact at every r).
 _N_R = 400
-
-
-class InfeasibleDesignError(ValueError):
-    """No design satisfies Theorem 4.1 / (9)-(10), or a design fails :meth:`Design.verify`.
-
-    The message names the violated condition and the numbers involved.
-    """
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,81 +260,16 @@ def _ceil_to_step(x: float, step: float) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def _as_agents(name: str, value: Any, n: int | None = None) -> Agents:
-    """``value`` as one finite float per agent (length N >= 2, or ``n`` if given), or
-    ValueError naming ``name`` and the value."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{name} must be a sequence of numbers (one per agent), got {value!r}"
-        ) from exc
-    if arr.ndim != 1 or arr.size < 2:
-        raise ValueError(
-            f"{name} must have one value per agent (a sequence of length N >= 2), got {value!r}"
-        )
-    if n is not None and arr.size != n:
-        raise ValueError(
-            f"{name} has {arr.size} values but mu has {n}: every per-agent argument needs "
-            f"one value per agent, got {name} = {value!r}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return tuple(float(x) for x in arr)
-
-
+_as_agents = as_agents
 _as_pair = _as_agents  # the two-agent solver's name
-
-
-def _as_shares(name: str, value: Any, n: int) -> Agents:
-    """A crosstalk share ρ ∈ [0, 1): one number for every agent, or one per agent."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number or one number per agent, got {value!r}") from exc
-    if arr.ndim == 0:
-        vals = (float(arr),) * n
-    elif arr.ndim == 1 and arr.size == n:
-        vals = tuple(float(x) for x in arr)
-    else:
-        raise ValueError(
-            f"{name} must be a number or one number per agent ({n} agents), got {value!r}"
-        )
-    if not all(math.isfinite(x) and 0.0 <= x < 1.0 for x in vals):
-        raise ValueError(f"{name} must lie in [0, 1) (a share of mu_bar_i), got {list(vals)}")
-    return vals
+_as_shares = as_shares
+_as_scalar = as_scalar
+_check_inputs = check_inputs
 
 
 def _others_max(eta: Agents) -> Agents:
     """η_i + max_{j≠i} η_j per agent: the fastest relative speed agent i must design for."""
-    n = len(eta)
-    return tuple(eta[i] + max(eta[j] for j in range(n) if j != i) for i in range(n))
-
-
-def _as_scalar(name: str, value: Any) -> float:
-    """``value`` as a finite float, or ValueError naming ``name`` and the value."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x}")
-    return x
-
-
-def _check_inputs(
-    *, mu: Agents, eta: Agents, delta: Agents, R: Agents, r_star: float, eps: float
-) -> None:
-    """Sign checks shared by :func:`design` and :class:`Design` (ValueError with the values)."""
-    for name, vals in (("mu", mu), ("eta", eta), ("R", R)):
-        if min(vals) <= 0:
-            raise ValueError(f"{name} must be positive for every agent, got {list(vals)}")
-    if min(delta) < 0:
-        raise ValueError(f"delta (sensing-error bounds Delta_i) must be >= 0, got {list(delta)}")
-    if r_star <= 0:
-        raise ValueError(f"r_star must be positive, got {r_star}")
-    if eps <= 0:
-        raise ValueError(f"eps must be positive, got {eps}")
+    return tuple(e + o for e, o in zip(eta, others_max(eta), strict=True))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -480,7 +417,7 @@ class Design:
     def crosstalk(self) -> Agents:
         """ρ_i [-]: the largest crosstalk share each agent tolerates at the design's hold and
         speed margin (:meth:`crosstalk_tolerance`). The N-agent certificate: while agent j is
-        in conflict with i (‖q̂_ij‖ <= h_i), the sum p_ij of i's other avoidance terms must
+        in conflict with i (‖q̂_ij‖ < h_i), the sum p_ij of i's other avoidance terms must
         satisfy ‖p_ij‖ <= ρ_i μ̄_i. 0 where the design has no slack to spare."""
         return self.crosstalk_tolerance()
 
@@ -643,11 +580,52 @@ class Design:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Design:
-        """The design of a :meth:`to_dict` record (derived keys such as ``crosstalk`` are
-        ignored; they are recomputed)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+    def from_dict(cls, d: Mapping[str, Any], *, verify: bool = True) -> Design:
+        """The design of a :meth:`to_dict` record, checked as input read from outside is.
+
+        Every field must be there with the type it has in :meth:`to_dict` (numbers, lists of
+        numbers; no strings or booleans for numbers) and no key may be unknown. With
+        ``verify`` (the default) the record must pass :meth:`verify`: its derived fields
+        (k_i, r̄_i, h_i) are recomputed from θ_i, r, ε and the specification and compared,
+        and the theorem's conditions re-checked; the recorded ``crosstalk`` (ρ_i, derived)
+        must equal the share the design tolerates, recomputed.
+
+        :param d: a :meth:`to_dict` record (e.g. read from JSON)
+        :param verify: re-check the record (``False`` only to inspect a record that fails)
+        :raises ValueError: a malformed record (names the key and the value)
+        :raises InfeasibleDesignError: a record whose stored numbers disagree with what
+            they derive from, or that fails a condition of the theorem
+        """
+        if not isinstance(d, Mapping):
+            raise ValueError(
+                f"a design record must be a dict (Design.to_dict()), got {type(d).__name__}"
+            )
+        fields = dataclasses.fields(cls)
+        names = {f.name for f in fields}
+        unknown = sorted(str(k) for k in d if k not in names and k != "crosstalk")
+        if unknown:
+            raise ValueError(
+                f"design record has unknown key(s) {unknown}; a Design.to_dict() record has "
+                f"{sorted(names | {'crosstalk'})}"
+            )
+        required = {f.name for f in fields if f.default is dataclasses.MISSING}
+        missing = sorted(required - set(d))
+        if missing:
+            raise ValueError(f"design record lacks the key(s) {missing}")
+        out = cls(**{k: v for k, v in d.items() if k in names})
+        if not verify:
+            return out
+        out.verify()
+        if "crosstalk" in d:
+            stored = _as_agents("crosstalk", d["crosstalk"], out.n_agents)
+            for i, (a, b) in enumerate(zip(stored, out.crosstalk, strict=True)):
+                if not math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12):
+                    raise InfeasibleDesignError(
+                        f"stored crosstalk_{i + 1} = {a:.12g} != {b:.12g}, the share the "
+                        f"design tolerates at its hold {out.hold:.6g} s and speed margin "
+                        f"{out.speed_margin:.6g} m/s (Design.crosstalk, recomputed)"
+                    )
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -857,19 +835,8 @@ def _condition(hold: float, crosstalk: float = 0.0) -> str:
 
 def _check_hold(hold: Any, speed_margin: Any, k: Agents) -> tuple[float, float]:
     """Validated (hold, speed_margin); InfeasibleDesignError if k_i h > 1."""
-    hold = _as_scalar("hold", hold)
-    speed_margin = _as_scalar("speed_margin", speed_margin)
-    if hold < 0:
-        raise ValueError(f"hold must be >= 0 s (0 = continuous time), got {hold}")
-    if speed_margin < 0:
-        raise ValueError(f"speed_margin must be >= 0 m/s, got {speed_margin}")
-    for i in range(len(k)):
-        if k[i] * hold > 1.0:
-            raise InfeasibleDesignError(
-                f"k_{i + 1} * hold = {k[i]:.6g} * {hold:.6g} = {k[i] * hold:.6g} > 1: the "
-                f"discrete velocity bound of Lemma 3.1 needs k_i h <= 1 (use a shorter hold, "
-                f"i.e. more substeps)"
-            )
+    hold, speed_margin = check_hold_margin(hold, speed_margin)
+    check_k_hold(k, hold)
     return hold, speed_margin
 
 
@@ -1141,49 +1108,107 @@ def _format_table(d: Design) -> str:
     return "\n".join(head + rows)
 
 
+class _UsageError(Exception):
+    """A command-line value the design CLI refuses (one line, exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (raised to :func:`main`, which
+    prints it and returns 2) instead of the usage block and ``SystemExit``."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise _UsageError(message)
+
+
+#: the design CLI's numeric flags: (argparse dest, flag, range): "positive" (finite, > 0),
+#: "non-negative" (finite, >= 0) or "share" ([0, 1))
+_FLAG_RANGES = (
+    ("mu", "--mu", "positive"),
+    ("eta", "--eta", "positive"),
+    ("delta", "--delta", "non-negative"),
+    ("R", "--R", "positive"),
+    ("r_star", "--r-star", "positive"),
+    ("eps", "--eps", "positive"),
+    ("r", "--r", "positive"),
+    ("theta_step", "--theta-step", "positive"),
+    ("hold", "--hold", "non-negative"),
+    ("speed_margin", "--speed-margin", "non-negative"),
+    ("crosstalk", "--crosstalk", "share"),
+)
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """ValueError naming the first numeric flag whose value is NaN, infinite or out of its
+    range (:data:`_FLAG_RANGES`), with the value; argparse's ``float`` takes "nan" and "inf"."""
+    for dest, flag, kind in _FLAG_RANGES:
+        value = getattr(args, dest)
+        if value is None:  # an optional flag not given
+            continue
+        for x in value if isinstance(value, list) else [value]:
+            if kind == "positive" and not (math.isfinite(x) and x > 0):
+                raise ValueError(f"{flag} must be positive and finite, got {x:g}")
+            if kind == "non-negative" and not (math.isfinite(x) and x >= 0):
+                raise ValueError(f"{flag} must be finite and >= 0, got {x:g}")
+            if kind == "share" and not (math.isfinite(x) and 0 <= x < 1):
+                raise ValueError(f"{flag} must lie in [0, 1) (a share of mu_bar_i), got {x:g}")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m shields.conditions",
         description="Solve Theorem 4.1's conditions (9)-(10) for the avoidance radius r, theta_i "
         "and the conflict radii r_bar_i. Defaults are the paper's Sec. V example. Per-agent "
-        "options take one value per agent (N = the longest list; one value = every agent).",
+        "options take one value per agent (N = the longest list; one value = every agent). "
+        "Every number must be finite and in its range (given in its help).",
     )
     per_agent = [
-        ("--mu", [50.0, 60.0], "MU", "control bounds mu_i [m/s^2] (default: 50 60)"),
-        ("--eta", [4.0, 5.0], "ETA", "velocity bounds eta_i [m/s] (default: 4 5)"),
-        ("--delta", [1.5, 1.5], "D", "sensing-error bounds Delta_i [m] (default: 1.5 1.5)"),
-        ("--R", [5.5, 5.5], "R", "detection radii R_i [m] (default: 5.5 5.5)"),
+        ("--mu", [50.0, 60.0], "MU", "control bounds mu_i > 0 [m/s^2] (default: 50 60)"),
+        ("--eta", [4.0, 5.0], "ETA", "velocity bounds eta_i > 0 [m/s] (default: 4 5)"),
+        ("--delta", [1.5, 1.5], "D", "sensing-error bounds Delta_i >= 0 [m] (default: 1.5 1.5)"),
+        ("--R", [5.5, 5.5], "R", "detection radii R_i > 0 [m] (default: 5.5 5.5)"),
     ]
     for flag, default, metavar, help_ in per_agent:
-        p.add_argument(flag, type=float, nargs="+", default=default, metavar=metavar, help=help_)
+        p.add_argument(
+            flag,
+            type=float,
+            nargs="+",
+            default=default,
+            metavar=metavar,
+            help=help_,
+        )
     p.add_argument(
-        "--r-star", type=float, default=1.0, help="antitarget radius r* [m] (default: 1)"
+        "--r-star", type=float, default=1.0, help="antitarget radius r* > 0 [m] (default: 1)"
     )
-    p.add_argument("--eps", type=float, default=0.01, help="epsilon [m] (default: 0.01)")
+    p.add_argument(
+        "--eps",
+        type=float,
+        default=0.01,
+        help="epsilon > 0 [m] (default: 0.01)",
+    )
     p.add_argument(
         "--r",
         type=float,
         default=None,
-        help="fix the avoidance radius r [m] instead of optimising it",
+        help="fix the avoidance radius r > 0 [m] instead of optimising it",
     )
     p.add_argument(
         "--theta-step",
         type=float,
         default=None,
-        help="round theta_i up to a multiple of this [rad] (the paper uses 0.01)",
+        help="round theta_i up to a multiple of this > 0 [rad] (the paper uses 0.01)",
     )
     p.add_argument(
         "--hold",
         type=float,
         default=0.0,
-        help="zero-order hold h [s] the law runs at (the env's dt/substeps); 0 = continuous "
-        "time, the paper's (10) (default: 0)",
+        help="zero-order hold h >= 0 [s] the law runs at (the env's dt/substeps); 0 = "
+        "continuous time, the paper's (10) (default: 0)",
     )
     p.add_argument(
         "--speed-margin",
         type=float,
         default=0.0,
-        help="worst-case separating speed to keep at r_eps [m/s] (default: 0)",
+        help="worst-case separating speed >= 0 to keep at r_eps [m/s] (default: 0)",
     )
     p.add_argument(
         "--crosstalk",
@@ -1225,8 +1250,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     :param argv: arguments (default ``sys.argv[1:]``).
     :return: process exit status (0 success, 2 infeasible or invalid specification).
     """
-    args = _parser().parse_args(argv)
     try:
+        args = _parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"python -m shields.conditions: error: {exc} (see --help)", file=sys.stderr)
+        return 2
+    try:
+        _check_flags(args)
         lists = _broadcast_lists(args)
         if args.largest_crosstalk:
             rho, r = largest_crosstalk(
@@ -1236,6 +1266,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 hold=args.hold,
                 speed_margin=args.speed_margin,
             )
+            if math.isnan(r):
+                raise InfeasibleDesignError(
+                    "no r admits a design for this specification at all (r >= max(r_star, "
+                    "Delta_i), r + eps < R_i - Delta_i and the condition solvable), so no "
+                    "crosstalk share is tolerated; run without --largest-crosstalk for the "
+                    "reason"
+                )
             out = {"largest_crosstalk": rho, "r": r}
             print(
                 json.dumps(out)

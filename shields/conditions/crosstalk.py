@@ -2,7 +2,7 @@
 
 With N agents, agent i sums its detected neighbours' avoidance terms u^a_ij of eq. (5) and
 scales the sum S_i into the ball of radius μ̄_i: u^a_i = S_i min(1, μ̄_i/‖S_i‖). While agent
-j is in conflict (‖q̂_ij‖ <= h_i, the term is μ̄_i ê_ij), the other terms add the *crosstalk*
+j is in conflict (‖q̂_ij‖ < h_i, the term is μ̄_i ê_ij), the other terms add the *crosstalk*
 p_ij = Σ_{l≠j} u^a_il. If ‖p_ij‖ <= ρ μ̄_i, then for any unit e with e·ê_ij >= cos φ,
 0 <= φ < π/2, and any objective input ‖u^o_i‖ <= μ̄_i (:func:`pointwise_bound`),
 
@@ -28,6 +28,14 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shields.conditions._inputs import (
+    as_agents,
+    as_scalar,
+    check_hold_margin,
+    check_inputs,
+    check_k_hold,
+    others_max,
+)
 from shields.conditions.sampled import (
     _grid,
     bound_continuous,
@@ -134,16 +142,27 @@ def largest_crosstalk(
     θ_i, so the largest θ gives the largest tolerance).
 
     It is a supremum: :func:`shields.conditions.design` with ``crosstalk`` slightly below it
-    succeeds, at or above it raises. Grid scan over r refined by bounded Brent.
+    succeeds, at or above it raises. Grid scan over r refined by bounded Brent. The inputs
+    are checked as :func:`shields.conditions.design` checks them (ValueError naming the
+    argument and its values; InfeasibleDesignError if k_i h > 1).
 
     :return: ``(rho, r)``; ``(0.0, nan)`` if no r admits a design at all.
     """
     from scipy.optimize import minimize_scalar
 
-    mu, eta, delta, R = (np.asarray(x, dtype=float) for x in (mu, eta, delta, R))
+    mu_t = as_agents("mu", mu)
+    n = len(mu_t)
+    eta_t, delta_t, R_t = (as_agents(name, x, n) for name, x in
+                           (("eta", eta), ("delta", delta), ("R", R)))  # fmt: skip
+    r_star, eps = as_scalar("r_star", r_star), as_scalar("eps", eps)
+    check_inputs(mu=mu_t, eta=eta_t, delta=delta_t, R=R_t, r_star=r_star, eps=eps)
+    hold, speed_margin = check_hold_margin(hold, speed_margin)
+    if isinstance(n_r, bool) or not isinstance(n_r, int | np.integer) or n_r < 2:
+        raise ValueError(f"n_r must be an int >= 2 (grid points over r), got {n_r!r}")
+    mu, eta, delta, R = (np.asarray(x, dtype=float) for x in (mu_t, eta_t, delta_t, R_t))
     k = mu / 2.0 / eta
-    n = mu.size
-    eta_sum = np.array([eta[i] + max(eta[j] for j in range(n) if j != i) for i in range(n)])
+    check_k_hold(tuple(float(x) for x in k), hold)
+    eta_sum = eta + np.asarray(others_max(eta_t))
     limit = R - delta
     lo = max(r_star, float(delta.max()))
     hi = float(limit.min()) - eps
