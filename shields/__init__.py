@@ -1,5 +1,6 @@
 """shields: the avoidance law of eqs. (2)–(5), its design solver for (9)–(10), and the
-PettingZoo shield that runs it at every physics substep; the CBF-QP baseline
+PettingZoo shield that runs it at every physics substep; the crowd rule for any number of
+agents (:class:`CrowdShield`, :func:`crowd_design`, ``docs/crowds.md``); the CBF-QP baseline
 (:class:`CBFShield`, :func:`cbf_controller`, ``docs/baselines.md``); the shielded fronts (the SB3
 VecEnv :func:`make_vec_env`, the Gymnasium single-agent env :class:`ColavSingleEnv`, the
 TorchRL env :func:`shields.torchrl.make_env`).
@@ -16,6 +17,7 @@ from __future__ import annotations
 from shields import law
 from shields.cbf import CBFShield, cbf_controller
 from shields.conditions import Design, InfeasibleDesignError, design
+from shields.crowd import CrowdDesign, CrowdShield, crowd_controller, crowd_design
 from shields.shield import (
     SHIELD_INFO_KEYS,
     AvoidanceShield,
@@ -38,6 +40,10 @@ __all__ = [
     "AvoidanceShield",
     "CBFShield",
     "cbf_controller",
+    "CrowdShield",
+    "CrowdDesign",
+    "crowd_design",
+    "crowd_controller",
     "SHIELD_INFO_KEYS",
     "checked_controller",
     "shield_controller",

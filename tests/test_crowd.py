@@ -374,3 +374,15 @@ def test_greedy_adversary_compiled_matches_python_path():
         runs.append((core.q.copy(), core.err_norm.copy()))
     np.testing.assert_allclose(runs[0][0], runs[1][0], atol=1e-9)
     assert np.allclose(runs[0][1], 1.2, atol=1e-9)  # every error at the full bound
+
+
+def test_vec_env_runs_the_crowd_rule():
+    from shields import make_vec_env
+
+    venv = make_vec_env(3, rule="crowd", n_agents=5, scenario="circle", R=7.0, seed=0)
+    assert venv.core.controller.name.startswith("crowd rule")
+    venv.reset()
+    _, _, _, infos = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+    assert infos[0]["certified"] == 1.0
+    with pytest.raises(ValueError, match="rule must be one of"):
+        make_vec_env(2, rule="orca")
