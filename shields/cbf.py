@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -398,10 +399,12 @@ class CBFParams:
 
 
 def _finite(name: str, value: Any, *, positive: bool) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number, got {value!r}") from exc
+    """``value`` as a finite float (> 0 if ``positive``, else >= 0), or ValueError naming
+    ``name``: a real number only (an int, a float, a numpy number), not a bool or a string
+    that ``float()`` would turn into one."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r} (a {type(value).__name__})")
+    x = float(value)
     if not math.isfinite(x) or (x <= 0 if positive else x < 0):
         raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {x!r}")
     return x
@@ -438,7 +441,7 @@ def cbf_controller(
     """
     if not isinstance(config, EnvConfig):
         raise TypeError(f"cbf_controller takes an EnvConfig, got {type(config).__name__}")
-    if variant not in VARIANTS:
+    if not isinstance(variant, str) or variant not in VARIANTS:
         raise ValueError(f"unknown CBF variant {variant!r}; choose one of {VARIANTS}")
     agents = config.agents
     N, n = config.n_agents, config.n_dof
