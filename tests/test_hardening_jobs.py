@@ -5,11 +5,42 @@ process, and check their input paths up front; a Ray start that times out is one
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from colav_env import colav_v0
 from colav_env.env import TRAIL_STEPS
+from train import rundir
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def one_line(stderr: str) -> str:
+    """The single line a refused input or a signal must give (no traceback)."""
+    lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    return lines[0]
+
+
+def dead_pid() -> int:
+    """The pid of a process that has ended (and been reaped)."""
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def no_temporaries(directory: Path) -> bool:
+    return not [p for p in directory.rglob(".*") if p.name.endswith(".tmp")]
 
 
 # ------------------------------------------------------------------ 8. the render trail
@@ -98,3 +129,242 @@ def test_rllib_ppo_reports_a_ray_start_timeout_in_one_line(monkeypatch, capsys, 
     err = capsys.readouterr().err
     (line,) = err.strip().splitlines()
     assert line.startswith("train.rllib_ppo: the local Ray cluster did not start in time")
+
+
+# ------------------------------------------------------------------ 9. the shared --out rules
+def test_a_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path, capsys):
+    out = tmp_path / "out"
+    lock = rundir.RunLock.for_dir(out, prog="test")
+    with lock:
+        text = (out / rundir.LOCK_NAME).read_text().split()
+        assert int(text[0]) == os.getpid() and text[1] == socket.gethostname()
+        with pytest.raises(ValueError, match=r"--out .*out is in use by this process"):
+            rundir.RunLock.for_dir(out, prog="other").acquire()
+    assert not (out / rundir.LOCK_NAME).exists()  # released
+    # another live process (the parent of this one) holds it: refused, named
+    (out / rundir.LOCK_NAME).write_text(f"{os.getppid()} {socket.gethostname()} ab x\n")
+    with pytest.raises(ValueError, match=f"in use by process {os.getppid()}"):
+        rundir.RunLock.for_dir(out, prog="test").acquire()
+    # one from another machine cannot be checked: refused, with what to do
+    (out / rundir.LOCK_NAME).write_text("1 elsewhere ab x\n")
+    with pytest.raises(ValueError, match="on elsewhere.*delete the lock"):
+        rundir.RunLock.for_dir(out, prog="test").acquire()
+    # a dead process's lock (crash, kill -9) is taken over, with a note
+    pid = dead_pid()
+    (out / rundir.LOCK_NAME).write_text(f"{pid} {socket.gethostname()} ab x\n")
+    capsys.readouterr()
+    with rundir.RunLock.for_dir(out, prog="test"):
+        assert int((out / rundir.LOCK_NAME).read_text().split()[0]) == os.getpid()
+    err = capsys.readouterr().err
+    assert f"took over the stale lock {out / rundir.LOCK_NAME} (its process {pid} is gone)" in err
+    assert sorted(p.name for p in out.iterdir()) == []  # nothing left beside it
+
+
+def test_the_out_rules_refuse_a_used_out_and_overwrite_removes_only_the_outputs(tmp_path):
+    out = tmp_path / "out"
+    outputs = ("summary.json", "episodes", "ppo")
+    rundir.check_out(out, outputs=outputs, resume=False, overwrite=False)  # absent: fine
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")  # not an output: left alone, does not count
+    rundir.check_out(out, outputs=outputs, resume=False, overwrite=False)
+    (out / "episodes").mkdir()
+    (out / "episodes" / "a.csv").write_text("old")
+    target = tmp_path / "elsewhere"
+    target.mkdir()
+    (target / "keep").write_text("keep")
+    (out / "ppo").symlink_to(target)  # a symlinked output: the link goes, not its target
+    with pytest.raises(ValueError, match=r"--out .* holds an earlier run's outputs "
+                       r"\(episodes, ppo\): pass --resume .* --overwrite"):  # fmt: skip
+        rundir.check_out(out, outputs=outputs, resume=False, overwrite=False)
+    with pytest.raises(ValueError, match="--resume and --overwrite exclude each other"):
+        rundir.check_out(out, outputs=outputs, resume=True, overwrite=True)
+    assert rundir.remove_outputs(out, outputs) == ["episodes", "ppo"]
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert (target / "keep").read_text() == "keep"
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="is a file, not a directory"):
+        rundir.check_out(tmp_path / "file", outputs=outputs, resume=False, overwrite=True)
+
+
+@dataclass(frozen=True)
+class _Args:
+    """Test arguments."""
+
+    out: str = "o"
+    """out"""
+    seed: int = 0
+    """seed"""
+    scales: tuple[float, ...] = (1.0,)
+    """scales"""
+    progress: bool = False
+    """progress"""
+
+
+def test_resumed_arguments_come_from_the_record_and_contradictions_are_refused(tmp_path):
+    src = tmp_path / "summary.json"
+    saved = {"out": "o", "seed": 3, "scales": [1.0, 2.0], "progress": False}
+    kw = dict(may_change=("out", "progress"), source=src)
+    got = rundir.resumed_args(_Args, _Args(progress=True), {"progress"}, saved, **kw)
+    assert got == _Args(out="o", seed=3, scales=(1.0, 2.0), progress=True)
+    same = rundir.resumed_args(_Args, _Args(seed=3), {"seed"}, saved, **kw)
+    assert same.seed == 3
+    with pytest.raises(ValueError, match=r"--seed 1 conflicts with the resumed run \(.*seed = 3"):
+        rundir.resumed_args(_Args, _Args(seed=1), {"seed"}, saved, **kw)
+    with pytest.raises(ValueError, match=r"args.seed = '3' is not a valid int"):
+        rundir.resumed_args(_Args, _Args(), set(), {**saved, "seed": "3"}, **kw)
+    with pytest.raises(ValueError, match=r"args lack 'scales'"):
+        rundir.resumed_args(_Args, _Args(), set(), {"seed": 3}, **kw)
+
+
+# ------------------------------------------------------------------ 6, 10. compare_shields
+def _interrupt_at_run(monkeypatch, module, signum: int, call: int) -> None:
+    """Send ``signum`` to this process as ``module.run_episodes`` is called the ``call``-th
+    time (the rows before it are finished)."""
+    real, calls = module.run_episodes, {"n": 0}
+
+    def run_episodes(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == call:
+            os.kill(os.getpid(), signum)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "run_episodes", run_episodes)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_compare_shields_keeps_its_finished_rows_on_a_signal(signum, monkeypatch, tmp_path,
+                                                             capsys):  # fmt: skip
+    from train import compare_shields as cs
+    from train import evaluate as ev
+
+    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)  # no timing here
+    _interrupt_at_run(monkeypatch, ev, signum, call=3)  # rows 1, 2 done, the third cut off
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    out, md = tmp_path / "c.json", tmp_path / "c.md"
+    code = cs.main(["--episodes", "2", "--max-cycles", "20", "--json", str(out), "--md", str(md)])
+    assert code == 128 + signum
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
+    line = one_line(capsys.readouterr().err)
+    name = signal.Signals(signum).name
+    assert line.startswith(f"train.compare_shields: {name}: PARTIAL, 2 of 30 rows written to")
+    data = json.loads(out.read_text())
+    assert data["partial"] is True and len(data["rows"]) == 2
+    assert [(w["shield"], w["policy"]) for w in data["rows"]] == [
+        ("none", "goal"),
+        ("none", "aggressive"),
+    ]
+    assert data["missing"] == cs.row_plan()[2:]  # every row not written, named
+    assert data["args"]["episodes"] == 2
+    assert "PARTIAL: 28 parts missing" in md.read_text()
+    assert no_temporaries(tmp_path) and not (tmp_path / "c.json.lock").exists()
+
+
+def test_compare_shields_marks_a_complete_run_and_its_plan_is_its_order(monkeypatch, tmp_path):
+    from train import compare_shields as cs
+
+    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)
+    rows = cs.compare(episodes=2, seed=0, shields=("none", "cbf"), sensings=("exact", "paper"),
+                      policies=("goal",), max_cycles=10, lagrangian="goal")  # fmt: skip
+    plan = cs.row_plan(shields=("none", "cbf"), sensings=("exact", "paper"), policies=("goal",),
+                       lagrangian=True)  # fmt: skip
+    assert [cs.row_key(w["shield"], w["sensing"], w["policy"]) for w in rows] == plan
+    out = tmp_path / "c.json"
+    args = cs.Args(
+        episodes=2,
+        max_cycles=10,
+        json=str(out),
+        md=str(tmp_path / "c.md"),
+        figures=str(tmp_path / "fig"),
+        sweep_scales=(1.0,),
+        sweep_episodes=2,
+    )
+    cs.Comparison(args, shields=("none",), sensings=("exact",)).run()
+    data = json.loads(out.read_text())
+    assert data["partial"] is False and data["missing"] == [] and len(data["rows"]) == 2
+    assert set(data["sweep"]) == {"none"} and "PARTIAL" not in (tmp_path / "c.md").read_text()
+    assert (tmp_path / "fig" / "compare_head_on.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory) -> Path:
+    """A train.ppo run of one 256-agent-step update at N = 2 (policy.safetensors +
+    vecnormalize.json), trained in this process."""
+    pytest.importorskip("stable_baselines3")
+    from train import ppo
+
+    out = tmp_path_factory.mktemp("ppo") / "run"
+    ppo.train(ppo.parse_args(["--timesteps", "256", "--out", str(out), "--n-scenes", "2",
+                              "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1",
+                              "--max-cycles", "40", "--threads", "1", "--no-progress-bar",
+                              "--no-sb3-zip"]))  # fmt: skip
+    return out
+
+
+def test_compare_shields_checks_every_input_before_the_first_episode(
+    tiny_policy, tmp_path, monkeypatch, capsys
+):
+    from train import compare_shields as cs
+    from train import evaluate as ev
+
+    def never(*args, **kwargs):
+        raise AssertionError("an episode ran before the inputs were checked")
+
+    monkeypatch.setattr(ev, "run_episodes", never)
+    monkeypatch.setattr(cs, "step_cost", never)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "policy.safetensors").write_bytes(b"\x00" * 12)
+    (broken / "vecnormalize.json").write_text("{}")
+    j = str(tmp_path / "c.json")
+    cases = [
+        (["--model", f"ppo={tmp_path / 'nope'}"], f"--model ppo={tmp_path / 'nope'}: no such"),
+        (["--lagrangian", str(tmp_path / "nope")], f"--lagrangian {tmp_path / 'nope'}: no such"),
+        (["--model", f"ppo={empty}"], f"--model ppo={empty}: {empty}: not a policy"),
+        (["--model", f"ok={tiny_policy}", "--lagrangian", str(broken)],
+         f"--lagrangian {broken}: {broken / 'policy.safetensors'}: "),
+        (["--model", f"ppo={tiny_policy / 'model.zip'}"], "no such file"),
+        (["--json", str(tmp_path)], f"--json {tmp_path}: a directory, not a file"),
+        (["--figures", j], None),  # fine: checked below with a file in its place
+    ]  # fmt: skip
+    (tmp_path / "fig").write_text("")
+    cases[-1] = (["--figures", str(tmp_path / "fig")], "--figures")
+    for flags, want in cases:
+        code = cs.main(["--episodes", "2", "--json", j, *flags])
+        line = one_line(capsys.readouterr().err)
+        assert code == 2 and line.startswith("train.compare_shields: "), line
+        assert want in line, (line, want)
+    assert not os.path.exists(j)  # nothing written for a refused input
+    with pytest.raises(SystemExit):  # a model named like a built-in row would replace it
+        cs.main(["--model", f"goal={tiny_policy}"])
+    assert "the name 'goal' is taken" in capsys.readouterr().err
+
+
+def test_compare_shields_refuses_a_policy_for_another_observation_size(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    from train import compare_shields as cs
+    from train import ppo
+
+    out = tmp_path / "n3"
+    ppo.train(ppo.parse_args(["--timesteps", "384", "--out", str(out), "--n-agents", "3",
+                              "--scenario", "circle", "--n-scenes", "2", "--n-steps", "64",
+                              "--batch-size", "64", "--n-epochs", "1", "--max-cycles", "20",
+                              "--threads", "1", "--no-progress-bar", "--no-sb3-zip"]))  # fmt: skip
+    capsys.readouterr()
+    assert cs.main(["--episodes", "2", "--json", str(tmp_path / "c.json"),
+                    "--model", f"n3={out}"]) == 2  # fmt: skip
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith(f"train.compare_shields: --model n3={out}: ")
+    assert "observation" in line
+
+
+def test_compare_shields_refuses_a_second_process_on_its_json(tmp_path, capsys):
+    from train import compare_shields as cs
+
+    j = tmp_path / "c.json"
+    (tmp_path / "c.json.lock").write_text(f"{os.getppid()} {socket.gethostname()} ab x\n")
+    assert cs.main(["--episodes", "2", "--json", str(j)]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert f"--json {j} is in use by process {os.getppid()}" in line
+    assert not j.exists()

@@ -26,14 +26,27 @@ batched core (:func:`train.evaluate.run_episodes`) and reports:
 Figures: Ω violations and success against the sensing-error scale (0.5–3 × Δ, paper
 sensing, goal policy) per shield, and one trajectory panel per shield on the paper's
 head-on swap (its Sec. V sensing, goal policy).
+
+Every input is checked before the first episode: each ``--model``/``--lagrangian`` path
+exists, loads (format, metadata, tensors) and acts on this env's observations, and the
+output paths are usable; a bad one exits 2 with one line. The JSON is written at the start
+and again as each row (and sweep point, and figure) finishes, atomically, with
+``"partial": true`` and the ``"missing"`` parts until the run is complete (``--md`` alike,
+with a PARTIAL line). SIGINT (Ctrl-C) and SIGTERM stop the run like ``train.evaluate``: the
+finished rows stay written, one line on stderr, exit status 128 + the signal (130, 143).
+While it runs the JSON is locked (``JSON.lock``, :mod:`train.rundir`): a second comparison
+into the same file is refused.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
+import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from colav_env import make_config
-from colav_env.atomic import atomic_savefig, atomic_write_json, atomic_write_text
+from colav_env.atomic import atomic_savefig, atomic_write_text
 from colav_env.config import EnvConfig
 from colav_env.controller import Controller
 from colav_env.core import BatchedCore
@@ -49,9 +62,17 @@ from colav_env.sensing import Exact, TangentAdversary
 from shields.cbf import VARIANTS, cbf_controller
 from shields.shield import checked_controller, design_for, hypothesis_problems
 from train import evaluate as ev
-from train.cli import dataclass_parser, parse_into
+from train.cli import Interrupts, dataclass_parser, parse_into
+from train.rundir import PartialRecord, RunLock
 
-__all__ = ["SHIELDS", "SENSINGS", "Args", "compare", "main", "controller_for", "sensing_config"]
+__all__ = ["SHIELDS", "SENSINGS", "Args", "compare", "main", "controller_for", "sensing_config",
+           "row_plan", "Comparison"]  # fmt: skip
+
+PROG = "train.compare_shields"
+#: the built-in policies of every row set (``--model`` names must differ from these)
+POLICIES = ("goal", "aggressive")
+#: the policy name of the ``--lagrangian`` rows
+LAGRANGIAN = "ppo_lagrangian"
 
 SHIELDS = ("none", "avoidance", *VARIANTS)
 SENSINGS = ("exact", "paper", "adversary")
@@ -128,12 +149,16 @@ def compare(
     lagrangian: str | None = None,
     shields: Sequence[str] = SHIELDS,
     sensings: Sequence[str] = SENSINGS,
-    policies: Sequence[str] = ("goal", "aggressive"),
+    policies: Sequence[str] = POLICIES,
     trust_pickle: bool = False,
     n_scenes: int = 256,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
     **env_kwargs: Any,
 ) -> list[dict[str, Any]]:
-    """Every row of the comparison (module docstring), in order."""
+    """Every row of the comparison (module docstring), in the order of :func:`row_plan`.
+
+    :param on_row: called with each row as soon as it is finished (to save it)
+    """
     base = make_config(**env_kwargs)
     pols = dict.fromkeys(policies) | dict(models or {})
     rows = []
@@ -151,12 +176,38 @@ def compare(
                                          shield=False, controller=ctl, r=r,
                                          info_means=MEANS, n_scenes=n_scenes)  # fmt: skip
                 rows.append(_labelled(res, shield, sensing, pname, hyp, r, config, cost))
+                if on_row is not None:
+                    on_row(rows[-1])
         if lagrangian:
             pol = ev.load_policy(lagrangian, config, seed, trust_pickle=trust_pickle)
             res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed, shield=False,
                                      r=r, info_means=MEANS, n_scenes=n_scenes)  # fmt: skip
-            rows.append(_labelled(res, "none", sensing, "ppo_lagrangian", None, r, config, cost))
+            rows.append(_labelled(res, "none", sensing, LAGRANGIAN, None, r, config, cost))
+            if on_row is not None:
+                on_row(rows[-1])
     return rows
+
+
+def row_key(shield: str, sensing: str, policy: str) -> str:
+    """A row's name in the plan and in the JSON's ``missing``: ``shield/sensing/policy``."""
+    return f"{shield}/{sensing}/{policy}"
+
+
+def row_plan(
+    *,
+    shields: Sequence[str] = SHIELDS,
+    sensings: Sequence[str] = SENSINGS,
+    policies: Sequence[str] = POLICIES,
+    lagrangian: bool = False,
+) -> list[str]:
+    """The rows :func:`compare` makes, in its order (``policies``: the built-ins, then the
+    ``--model`` names)."""
+    keys = []
+    for sensing in sensings:
+        keys += [row_key(sh, sensing, p) for sh in shields for p in policies]
+        if lagrangian:
+            keys.append(row_key("none", sensing, LAGRANGIAN))
+    return keys
 
 
 def _labelled(res, shield, sensing, policy, hyp, r, config, cost) -> dict[str, Any]:
@@ -204,10 +255,14 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def error_sweep(*, episodes: int, seed: int, scales: Sequence[float], shields: Sequence[str],
+                on_point: Callable[[str, float, dict[str, Any]], None] | None = None,
                 **env_kwargs: Any) -> dict[str, list[tuple[float, dict[str, Any]]]]:  # fmt: skip
     """Each shield at every sensing-error scale (paper sensing, goal policy), with Ω and the
     avoidance design of the unscaled sensing. A shield that cannot be built at a scale
-    (``cbf_robust``'s D_s + Δ_i reaching R_i) gets ``{"not_applicable": why}`` there."""
+    (``cbf_robust``'s D_s + Δ_i reaching R_i) gets ``{"not_applicable": why}`` there.
+
+    :param on_point: called as ``on_point(shield, scale, entry)`` as each point finishes
+    """
     base = make_config(**env_kwargs)
     r = design_for(base).r
     out: dict[str, list[tuple[float, dict[str, Any]]]] = {s: [] for s in shields}
@@ -218,12 +273,20 @@ def error_sweep(*, episodes: int, seed: int, scales: Sequence[float], shields: S
                 ctl, _ = controller_for(shield, config, design_config=base)
             except ValueError as exc:
                 out[shield].append((scale, {"not_applicable": str(exc)}))
-                continue
-            pol = ev.load_policy("goal", config, seed)
-            res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed, shield=False,
-                                     controller=ctl, r=r, info_means=MEANS)  # fmt: skip
-            out[shield].append((scale, _row(res, r=r, r_star=config.r_star)))
+            else:
+                pol = ev.load_policy("goal", config, seed)
+                res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed,
+                                         shield=False, controller=ctl, r=r,
+                                         info_means=MEANS)  # fmt: skip
+                out[shield].append((scale, _row(res, r=r, r_star=config.r_star)))
+            if on_point is not None:
+                on_point(shield, scale, out[shield][-1][1])
     return out
+
+
+def sweep_key(shield: str, scale: float) -> str:
+    """A sweep point's name in the JSON's ``missing``."""
+    return f"sweep {shield} x{scale:g}"
 
 
 #: the panels of the error-scale figure: Ω violations and success
@@ -276,7 +339,8 @@ class Args:
     figures: str | None = None
     """also draw the error-scale sweep and the head-on panels into this directory"""
     model: tuple[str, ...] = ()
-    """trained policies as NAME=PATH (safetensors/npz/pt; .zip needs --trust-pickle)"""
+    """trained policies as NAME=PATH (a train.ppo run directory or its policy.safetensors; an
+    SB3 .zip needs --trust-pickle)"""
     lagrangian: str | None = None
     """a PPO-Lagrangian policy (train.ppo --lagrangian) run unshielded under every sensing"""
     sweep_episodes: int = 200
@@ -294,38 +358,180 @@ class Args:
                 raise ValueError(
                     f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}"
                 )
+        if not self.sweep_scales or not all(math.isfinite(x) and x >= 0
+                                            for x in self.sweep_scales):  # fmt: skip
+            raise ValueError(f"--sweep-scales must be finite and >= 0, got {self.sweep_scales}")
+        names: list[str] = []
         for spec in self.model:
-            if "=" not in spec or not spec.split("=", 1)[0]:
+            if "=" not in spec or not spec.split("=", 1)[0] or not spec.split("=", 1)[1]:
                 raise ValueError(f"--model takes NAME=PATH, got {spec!r}")
+            names.append(spec.split("=", 1)[0])
+        taken = (*POLICIES, *((LAGRANGIAN,) if self.lagrangian else ()))
+        for name in names:
+            if name in taken or names.count(name) > 1:
+                raise ValueError(
+                    f"--model {name}=...: the name {name!r} is taken ("
+                    f"{'by a built-in row' if name in taken else 'by another --model'}); "
+                    f"names must be unique and differ from {', '.join(taken)}"
+                )
+
+
+def _check_policy(flag: str, spec: str, config: EnvConfig, seed: int, trust_pickle: bool):
+    """Load a ``--model``/``--lagrangian`` policy and act once on this env's observations,
+    before any episode runs: a ``ValueError`` naming ``flag`` (e.g. ``--model ppo=PATH``)."""
+    if spec not in ("random", "goal", "aggressive") and not os.path.lexists(spec):
+        raise ValueError(f"{flag}: no such file or directory")
+    try:
+        pol = ev.load_policy(spec, config, seed, trust_pickle=trust_pickle)
+    except ValueError as exc:  # the loader's own messages name the file and the problem
+        said = str(exc)
+        for prefix in (f"--policy {spec}: ", f"--policy {spec!r}: "):
+            said = said.removeprefix(prefix)
+        raise ValueError(f"{flag}: {said}") from None
+    core = BatchedCore(config, 1)
+    core.seed([seed])
+    core.reset_scenes([0])
+    obs = core.observations()
+    try:
+        act = np.asarray(pol(obs), dtype=float)
+    except (ValueError, RuntimeError) as exc:  # numpy / torch: another observation size
+        said = " ".join(str(exc).split())[:200]
+        raise ValueError(
+            f"{flag}: does not act on this env's observations ({obs.shape[-1]} entries per "
+            f"agent at N = {config.n_agents}): {said}"
+        ) from None
+    want = (1, config.n_agents, config.n_dof)
+    if act.shape != want or not np.isfinite(act).all():
+        raise ValueError(f"{flag}: gave actions of shape {act.shape} (finite: "
+                         f"{bool(np.isfinite(act).all())}) for observations of "
+                         f"{config.n_agents} agents; want {want}, finite")  # fmt: skip
+
+
+def check_inputs(args: Args) -> dict[str, str]:
+    """Every input path and its format, and the output paths, before anything runs; the
+    models as ``{name: path}``. A ``ValueError`` names the flag and the path."""
+    for flag, value, want_dir in (("--json", args.json, False), ("--md", args.md, False),
+                                  ("--figures", args.figures, True)):  # fmt: skip
+        if value is None:
+            continue
+        path = Path(value)
+        if want_dir and path.exists() and not path.is_dir():
+            raise ValueError(f"{flag} {value}: a file, not a directory")
+        if not want_dir and path.is_dir():
+            raise ValueError(f"{flag} {value}: a directory, not a file")
+        if not want_dir and path.parent.exists() and not path.parent.is_dir():
+            raise ValueError(f"{flag} {value}: {path.parent} is a file, not a directory")
+    config = make_config(max_cycles=args.max_cycles)
+    models = dict(spec.split("=", 1) for spec in args.model)
+    for name, path in models.items():
+        _check_policy(f"--model {name}={path}", path, config, args.seed, args.trust_pickle)
+    if args.lagrangian is not None:
+        _check_policy(f"--lagrangian {args.lagrangian}", args.lagrangian, config, args.seed,
+                      args.trust_pickle)  # fmt: skip
+    return models
+
+
+class Comparison:
+    """One run of the CLI: the inputs checked on construction (``ValueError``), then
+    :meth:`run` writes the record as its parts finish (``shields``, ``sensings``: a subset of
+    the rows, for tests). A signal (``KeyboardInterrupt``
+    under :class:`train.cli.Interrupts`) propagates out of :meth:`run` with the finished parts
+    written and the record marked partial; :meth:`status` says how far it got.
+    """
+
+    def __init__(self, args: Args, *, shields: Sequence[str] = SHIELDS,
+                 sensings: Sequence[str] = SENSINGS) -> None:  # fmt: skip
+        self.args = args
+        self.shields, self.sensings = tuple(shields), tuple(sensings)
+        self.models = check_inputs(args)
+        plan = row_plan(shields=shields, sensings=sensings, policies=(*POLICIES, *self.models),
+                        lagrangian=bool(args.lagrangian))  # fmt: skip
+        if args.figures:
+            plan += [sweep_key(sh, x) for x in args.sweep_scales for sh in shields]
+            plan += [f"figure {name}" for name in FIGURES]
+        self.record = PartialRecord(Path(args.json), plan, rows=[], episodes=args.episodes,
+                                    seed=args.seed, args=dataclasses.asdict(args))  # fmt: skip
+        self.started = False
+
+    def status(self) -> str:
+        """How far the run got, for the line a signal prints."""
+        if not self.started:
+            return "nothing written"
+        rows = len(self.record.fields["rows"])
+        total = sum(1 for p in self.record.plan if "/" in p)
+        return (f"{rows} of {total} rows written to {self.record.path}, marked partial "
+                f"(its 'missing' lists the {len(self.record.missing)} parts not done)")  # fmt: skip
+
+    def _write_md(self) -> None:
+        if self.args.md:
+            table = markdown(self.record.fields["rows"])
+            if self.record.partial:
+                table += (f"\nPARTIAL: {len(self.record.missing)} parts missing "
+                          f"({', '.join(self.record.missing[:6])}"
+                          f"{', ...' if len(self.record.missing) > 6 else ''}).\n")  # fmt: skip
+            atomic_write_text(Path(self.args.md), table)
+
+    def run(self) -> dict[str, Any]:
+        """Run every part, writing the record (and ``--md``) as each finishes; returns it."""
+        args, rec = self.args, self.record
+        t0 = time.perf_counter()
+        with RunLock.for_file(args.json, prog=PROG, flag="--json"):
+            rec.write()  # from now on the file says this run is under way
+            self.started = True
+            self._write_md()
+            rows: list[dict[str, Any]] = rec.fields["rows"]
+
+            def on_row(row: dict[str, Any]) -> None:
+                rows.append(row)
+                rec.done(row_key(row["shield"], row["sensing"], row["policy"]),
+                         wall_s=time.perf_counter() - t0)  # fmt: skip
+                self._write_md()
+
+            compare(episodes=args.episodes, seed=args.seed, models=self.models,
+                    lagrangian=args.lagrangian, trust_pickle=args.trust_pickle,
+                    max_cycles=args.max_cycles, on_row=on_row, shields=self.shields,
+                    sensings=self.sensings)  # fmt: skip
+            if args.figures:
+                fig_dir = Path(args.figures)
+                fig_dir.mkdir(parents=True, exist_ok=True)
+                sweep: dict[str, list[list[Any]]] = {}
+
+                def on_point(shield: str, scale: float, entry: dict[str, Any]) -> None:
+                    sweep.setdefault(shield, []).append([scale, entry])
+                    rec.done(sweep_key(shield, scale), sweep=sweep)
+
+                points = error_sweep(episodes=args.sweep_episodes, seed=args.seed,
+                                     scales=args.sweep_scales, shields=self.shields,
+                                     max_cycles=args.max_cycles, on_point=on_point)  # fmt: skip
+                ev.figure_error_sweep(fig_dir / FIGURES[0], points, SWEEP_PANELS)
+                rec.done(f"figure {FIGURES[0]}")
+                figure_head_on(fig_dir / FIGURES[1], self.shields, seed=args.seed)
+                rec.done(f"figure {FIGURES[1]}")
+            rec.write(wall_s=time.perf_counter() - t0)
+            self._write_md()
+        return {**rec.fields, "partial": rec.partial, "missing": rec.missing}
+
+
+#: the figures of ``--figures``, in the order they are drawn
+FIGURES = ("compare_error_sweep.png", "compare_head_on.png")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = dataclass_parser(Args, prog="python -m train.compare_shields",
-                         description=__doc__.split("\n")[0])  # fmt: skip
+    p = dataclass_parser(Args, prog=f"python -m {PROG}", description=__doc__.split("\n")[0])
     args = parse_into(Args, p, argv)
-    models = dict(spec.split("=", 1) for spec in args.model)
-    t0 = time.perf_counter()
-    rows = compare(episodes=args.episodes, seed=args.seed, models=models,
-                   lagrangian=args.lagrangian, trust_pickle=args.trust_pickle,
-                   max_cycles=args.max_cycles)  # fmt: skip
-    out: dict[str, Any] = {"rows": rows, "episodes": args.episodes, "seed": args.seed}
-    table = markdown(rows)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(Path(args.json), out | {"wall_s": time.perf_counter() - t0})
-    if args.md:  # the rows are saved before the figures: a failing figure loses none
-        atomic_write_text(Path(args.md), table)
-    if args.figures:
-        fig_dir = Path(args.figures)
-        fig_dir.mkdir(parents=True, exist_ok=True)
-        sweep = error_sweep(episodes=args.sweep_episodes, seed=args.seed,
-                            scales=args.sweep_scales, shields=SHIELDS,
-                            max_cycles=args.max_cycles)  # fmt: skip
-        ev.figure_error_sweep(fig_dir / "compare_error_sweep.png", sweep, SWEEP_PANELS)
-        figure_head_on(fig_dir / "compare_head_on.png", SHIELDS, seed=args.seed)
-        out["sweep"] = {k: [[s, v] for s, v in pts] for k, pts in sweep.items()}
-    out["wall_s"] = time.perf_counter() - t0
-    atomic_write_json(Path(args.json), out)
-    print(table)
+    job = None
+    with Interrupts() as stop:
+        try:
+            job = Comparison(args)
+            out = job.run()
+        except ValueError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            done = job.status() if job is not None else "nothing written"
+            print(f"{PROG}: {stop.name or 'interrupted'}: PARTIAL, {done}", file=sys.stderr)
+            return stop.exit_code()
+    print(markdown(out["rows"]))
     return 0
 
 
