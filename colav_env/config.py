@@ -17,7 +17,7 @@ import numpy as np
 from colav_env import paper
 from colav_env.sensing import check_model, paper_sensing
 
-__all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "make_config"]
+__all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "MAX_AGENTS", "make_config"]
 
 SCENARIOS = ("random", "paper", "circle")
 #: K, the neighbour slots of an observation, when N > 2 and none is given (N = 2 keeps one,
@@ -33,9 +33,39 @@ BASE_ARENA = 10.0
 MAX_HISTORY = 100_000
 
 
-def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+#: The most agents one scene may hold. A scene keeps every agent's measurement of every
+#: other, (N, N − 1, n) numbers, and runs the all-pairs hold monitor each substep, so its
+#: memory and its step time grow as N²: measured, one scene of N = 1024 agents takes 0.7 s
+#: per policy step (10 substeps) on one core and 16 MiB per (N, N − 1, 2) array; N = 10⁵
+#: would need 160 GB per array.
+MAX_AGENTS = 1024
+
+
+def _is_number(value: Any) -> bool:
+    """A real number: an int, a float or a numpy integer/floating scalar (not a bool)."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    return isinstance(value, (int, float, np.integer, np.floating))
+
+
+def _positive(name: str, value: Any, hint: str = "") -> None:
+    if isinstance(value, (np.ndarray, list, tuple)):
+        shape = np.shape(value) if isinstance(value, np.ndarray) else (len(value),)
+        raise ValueError(
+            f"{name} must be a single finite number > 0, got a sequence of shape {shape}: "
+            f"{value!r}{hint}"
+        )
+    if not (_is_number(value) and math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+def _check_n_agents(n: int, where: str) -> None:
+    if n > MAX_AGENTS:
+        raise ValueError(
+            f"{where} = {n} exceeds MAX_AGENTS = {MAX_AGENTS} (colav_env.config): a scene's "
+            f"memory and step time grow as N^2 (N(N - 1) measurements and the all-pairs "
+            f"monitor every substep); run several scenes of at most {MAX_AGENTS} agents instead"
+        )
 
 
 @dataclass(frozen=True)
@@ -60,22 +90,31 @@ class AgentConfig:
     sensing: Any = None
 
     def __post_init__(self) -> None:
-        _positive("mu", self.mu)
-        _positive("R", self.R)
+        hint = (
+            " (an AgentConfig is one agent: give make_config / colav_v0.parallel_env one "
+            "value per agent, e.g. mu=(50, 60) or a 1-D array, or one AgentConfig per agent)"
+        )
+        _positive("mu", self.mu, hint)
+        _positive("R", self.R, hint)
         if (self.k is None) == (self.eta is None):
             if self.k is None:
                 raise ValueError("give exactly one of k and eta, got neither")
+            _positive("k", self.k, hint)
+            _positive("eta", self.eta, hint)
             if not math.isclose(self.k, self.mu / 2 / self.eta, rel_tol=1e-12):
                 raise ValueError(
                     f"k = {self.k} and eta = {self.eta} disagree with k = mu/2/eta = "
                     f"{self.mu / 2 / self.eta}; give one of them"
                 )
         if self.k is None:
-            _positive("eta", self.eta)
+            _positive("eta", self.eta, hint)
             object.__setattr__(self, "k", self.mu / 2 / self.eta)
         else:
-            _positive("k", self.k)
+            _positive("k", self.k, hint)
             object.__setattr__(self, "eta", self.mu / 2 / self.k)
+        for name in ("mu", "k", "eta", "R"):  # numpy scalars stored as Python floats
+            if isinstance(getattr(self, name), np.generic):
+                object.__setattr__(self, name, float(getattr(self, name)))
         if self.sensing is not None:
             check_model(self.sensing)
 
@@ -171,6 +210,7 @@ class EnvConfig:
             raise ValueError(f"agents must be two or more AgentConfig, got {self.agents!r}")
         object.__setattr__(self, "agents", agents_in)
         N = len(agents_in)
+        _check_n_agents(N, "the number of agents")
         if self.obs_neighbours is None:
             object.__setattr__(self, "obs_neighbours", 1 if N == 2 else DEFAULT_OBS_NEIGHBOURS)
         k_obs = self.obs_neighbours
@@ -254,9 +294,12 @@ class EnvConfig:
     @property
     def eta_other(self) -> tuple[float, ...]:
         """max_{j≠i} η_j: the fastest neighbour of each agent [m/s] (for two agents, the
-        other one's η)."""
+        other one's η). O(N): the largest η, and for the agent holding it the largest of
+        the others."""
         eta = [a.eta for a in self.agents]
-        return tuple(max(e for j, e in enumerate(eta) if j != i) for i in range(len(eta)))
+        top = max(range(len(eta)), key=eta.__getitem__)
+        second = max(e for j, e in enumerate(eta) if j != top)
+        return tuple(second if i == top else eta[top] for i in range(len(eta)))
 
     @property
     def delta(self) -> tuple[float, ...]:
@@ -293,6 +336,7 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
         if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
             raise ValueError(f"n_agents must be an int >= 2, got {N!r}")
         N = int(N)
+        _check_n_agents(N, "n_agents")
         if "agents" in overrides and len(overrides["agents"]) != N:
             raise ValueError(f"n_agents={N} but {len(overrides['agents'])} agents were given")
         if N != base.n_agents and "agents" not in overrides:
@@ -307,6 +351,17 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
         overrides["reward"] = RewardConfig(**overrides["reward"])
     agents = list(overrides.pop("agents", base.agents))
     N = len(agents)
+    for name, value in pair.items():  # numpy arrays: a scalar or one value per agent
+        if isinstance(value, np.ndarray):
+            if value.ndim == 0:
+                pair[name] = value.item()
+            elif value.ndim == 1:
+                pair[name] = tuple(value.tolist())
+            else:
+                raise ValueError(
+                    f"{name} must be a scalar or one value per agent ({N}), got an array of "
+                    f"shape {value.shape}"
+                )
     if pair:
         for i in range(N):
             kw = {}
