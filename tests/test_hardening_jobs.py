@@ -140,7 +140,8 @@ def test_a_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path, c
         assert int(text[0]) == os.getpid() and text[1] == socket.gethostname()
         with pytest.raises(ValueError, match=r"--out .*out is in use by this process"):
             rundir.RunLock.for_dir(out, prog="other").acquire()
-    assert not (out / rundir.LOCK_NAME).exists()  # released
+    assert not out.exists()  # released, and the directory it made for itself removed
+    out.mkdir()
     # another live process (the parent of this one) holds it: refused, named
     (out / rundir.LOCK_NAME).write_text(f"{os.getppid()} {socket.gethostname()} ab x\n")
     with pytest.raises(ValueError, match=f"in use by process {os.getppid()}"):
@@ -217,18 +218,18 @@ def test_resumed_arguments_come_from_the_record_and_contradictions_are_refused(t
 
 
 # ------------------------------------------------------------------ 6, 10. compare_shields
-def _interrupt_at_run(monkeypatch, module, signum: int, call: int) -> None:
-    """Send ``signum`` to this process as ``module.run_episodes`` is called the ``call``-th
-    time (the rows before it are finished)."""
-    real, calls = module.run_episodes, {"n": 0}
+def _interrupt_at(monkeypatch, module, name: str, signum: int, call: int) -> None:
+    """Send ``signum`` to this process as ``module.name`` is called the ``call``-th time
+    (the parts before it are finished)."""
+    real, calls = getattr(module, name), {"n": 0}
 
-    def run_episodes(*args, **kwargs):
+    def interrupting(*args, **kwargs):
         calls["n"] += 1
         if calls["n"] == call:
             os.kill(os.getpid(), signum)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(module, "run_episodes", run_episodes)
+    monkeypatch.setattr(module, name, interrupting)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
@@ -238,7 +239,7 @@ def test_compare_shields_keeps_its_finished_rows_on_a_signal(signum, monkeypatch
     from train import evaluate as ev
 
     monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)  # no timing here
-    _interrupt_at_run(monkeypatch, ev, signum, call=3)  # rows 1, 2 done, the third cut off
+    _interrupt_at(monkeypatch, ev, "run_episodes", signum, call=3)  # rows 1, 2 are finished
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     out, md = tmp_path / "c.json", tmp_path / "c.md"
     code = cs.main(["--episodes", "2", "--max-cycles", "20", "--json", str(out), "--md", str(md)])
@@ -368,3 +369,146 @@ def test_compare_shields_refuses_a_second_process_on_its_json(tmp_path, capsys):
     line = one_line(capsys.readouterr().err)
     assert f"--json {j} is in use by process {os.getppid()}" in line
     assert not j.exists()
+
+
+# ------------------------------------------------------------------ 6, 9. train.n_agents
+N_TINY = ["--train-n", "3", "--eval-n", "3", "--eval-max-cycles", "20", "--max-cycles", "20",
+          "--timesteps", "384", "--n-scenes", "2", "--n-steps", "64", "--batch-size", "64",
+          "--n-epochs", "1", "--episodes", "2", "--n-scenes-eval", "2"]  # fmt: skip
+
+
+def _count_calls(monkeypatch, module, name: str, *, fail: bool = False) -> dict[str, int]:
+    """Count the calls of ``module.name`` (or fail on any, with ``fail``)."""
+    real, calls = getattr(module, name), {"n": 0}
+
+    def counted(*args, **kwargs):
+        calls["n"] += 1
+        if fail:
+            raise AssertionError(f"{name} was called")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, counted)
+    return calls
+
+
+@pytest.fixture(scope="module")
+def n_run(tmp_path_factory) -> Path:
+    """A complete tiny train.n_agents run (N = 3: two trainings, four rows), made once."""
+    pytest.importorskip("stable_baselines3")
+    from train import n_agents as exp
+
+    out = tmp_path_factory.mktemp("n_agents") / "run"
+    assert exp.main(["--out", str(out), *N_TINY]) == 0
+    return out
+
+
+@pytest.fixture
+def n_copy(n_run, tmp_path) -> Path:
+    import shutil
+
+    dest = tmp_path / "run"
+    shutil.copytree(n_run, dest)
+    return dest
+
+
+def test_n_agents_keeps_its_work_on_a_signal_and_resumes_where_it_stopped(
+    tmp_path, monkeypatch, capsys
+):
+    pytest.importorskip("stable_baselines3")
+    from train import evaluate as ev
+    from train import n_agents as exp
+    from train import ppo
+
+    out = tmp_path / "n"
+    _interrupt_at(monkeypatch, ev, "evaluate", signal.SIGTERM, call=3)  # rows 1, 2 finished
+    assert exp.main(["--out", str(out), *N_TINY]) == 143
+    err = capsys.readouterr().err
+    line = [ln for ln in err.splitlines() if ln.startswith("train.n_agents:")][-1]
+    assert "Traceback" not in err
+    assert line.startswith(f"train.n_agents: SIGTERM: PARTIAL, 4 of 6 parts in {out}")
+    assert line.endswith("continue with --resume")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is True and len(s["rows"]) == 2
+    assert s["missing"] == exp.plan(exp.Args(**s["args"]))[4:]
+    assert sorted(p.name for p in (out / "episodes").iterdir()) == sorted(
+        exp._csv_path(out, name).name for name in s["rows"]
+    )
+    assert not (out / "summary.md").exists() and not (out / ".colav.lock").exists()
+    monkeypatch.undo()
+    # --resume (no other flag: the recorded settings) trains nothing, evaluates the rest
+    trains = _count_calls(monkeypatch, ppo, "train", fail=True)
+    evals = _count_calls(monkeypatch, ev, "evaluate")
+    assert exp.main(["--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("--resume: keeping") == 4 and trains["n"] == 0 and evals["n"] == 2
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is False and s["missing"] == [] and len(s["rows"]) == 4
+    assert list(s["rows"]) == exp.plan(exp.Args(**s["args"]))[2:]  # in the plan's order
+    assert s["resumed_from"]["kept"][:2] == ["training shielded", "training unshielded"]
+    assert len(list((out / "episodes").glob("*.csv"))) == 4
+    assert (out / "summary.md").read_text().count("| PPO trained") == 4
+
+
+def test_n_agents_refuses_a_used_out_and_resume_keeps_only_what_still_fits(
+    n_copy, monkeypatch, capsys
+):
+    from train import evaluate as ev
+    from train import n_agents as exp
+    from train import ppo
+
+    out = str(n_copy)
+    assert exp.main(["--out", out, *N_TINY]) == 2  # a fresh run into a used --out
+    line = one_line(capsys.readouterr().err)
+    assert f"--out {out} holds an earlier run's outputs" in line and "--resume" in line
+    assert exp.main(["--out", out, "--resume", "--seed", "1"]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "--seed 1 conflicts with the resumed run" in line and "seed = 0" in line
+    with pytest.raises(SystemExit):  # argparse: both at once
+        exp.main(["--out", out, "--resume", "--overwrite"])
+    capsys.readouterr()
+    # a training whose settings are not the run's any more is trained again, with its rows
+    cfg_path = n_copy / "ppo_unshielded" / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["args"]["seed"] = 5
+    cfg_path.write_text(json.dumps(cfg))
+    trains = _count_calls(monkeypatch, ppo, "train")
+    evals = _count_calls(monkeypatch, ev, "evaluate")
+    assert exp.main(["--out", out, "--resume", "--progress"]) == 0  # --progress may change
+    err = capsys.readouterr().err
+    assert (
+        "training " + str(n_copy / "ppo_unshielded") + " again: it was trained with seed = 5" in err
+    )
+    assert trains["n"] == 1 and evals["n"] == 2  # the unshielded training and its two rows
+    assert json.loads(cfg_path.read_text())["args"]["seed"] == 0
+    s = json.loads((n_copy / "summary.json").read_text())
+    assert s["partial"] is False and s["args"]["progress"] is True
+
+
+def test_n_agents_overwrite_replaces_the_whole_earlier_run(n_copy, capsys):
+    from train import n_agents as exp
+
+    (n_copy / "episodes" / "stale.csv").write_text("seed\n1\n")
+    (n_copy / "mine.txt").write_text("not an output")
+    assert exp.main(["--out", str(n_copy), *N_TINY, "--seed", "1", "--overwrite"]) == 0
+    assert "--overwrite: removed summary.json, summary.md, episodes, ppo_shielded" in (
+        capsys.readouterr().err
+    )
+    s = json.loads((n_copy / "summary.json").read_text())
+    assert s["args"]["seed"] == 1 and s["partial"] is False
+    for k in ("shielded", "unshielded"):  # every training of this run, none of the old one
+        assert json.loads((n_copy / f"ppo_{k}" / "config.json").read_text())["args"]["seed"] == 1
+    assert sorted(p.name for p in (n_copy / "episodes").iterdir()) == sorted(
+        exp._csv_path(n_copy, name).name for name in s["rows"]
+    )  # no stale CSV
+    assert (n_copy / "mine.txt").read_text() == "not an output"
+
+
+def test_n_agents_refuses_a_second_process_on_its_out(tmp_path, capsys):
+    from train import n_agents as exp
+
+    out = tmp_path / "n"
+    out.mkdir()
+    (out / ".colav.lock").write_text(f"{os.getppid()} {socket.gethostname()} ab x\n")
+    assert exp.main(["--out", str(out), *N_TINY]) == 2
+    assert f"--out {out} is in use by process {os.getppid()}" in one_line(capsys.readouterr().err)
+    assert sorted(p.name for p in out.iterdir()) == [".colav.lock"]  # nothing written

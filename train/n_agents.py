@@ -23,6 +23,19 @@ hyperparameters, the design at each N, the wall times, whether the target was me
 ``DIR/summary.md`` (the table), ``DIR/episodes/*.csv`` (per episode) and the two training
 runs (``DIR/ppo_shielded/``, ``DIR/ppo_unshielded/``, as :mod:`train.ppo` writes them).
 
+Output directory (:mod:`train.rundir`, the rules of :mod:`train.ppo`): a fresh run refuses an
+``--out`` holding an earlier run's outputs unless ``--overwrite`` (which deletes those, and only
+those, first); ``--resume`` continues the run in ``--out`` with the settings its
+``summary.json`` records (only ``--progress`` and ``--n-scenes-eval`` may change): a training
+whose run directory is complete (its ``config.json`` has the run's result, its settings are
+this run's, its policy loads) is kept, and so is each evaluation row recorded with its CSV
+whose policy was kept; each is said on stderr, the rest is done. ``summary.json`` is written
+as each training and each row finishes, with ``"partial": true`` and the ``"missing"`` parts
+until the run is complete; ``summary.md`` at the end. SIGINT and SIGTERM stop the run with
+one line and exit status 128 + the signal (the record says what is missing; ``--resume``
+continues). While it runs, ``--out`` is locked (``.colav.lock``): a second process on the same
+``--out`` is refused.
+
 The target (issue 12): behind the shield at N = 4, success ≥ 90 % with 0 collisions over
 1000 episodes, in ≤ 15 minutes of training on 2 cores. It is reported as measured
 (``target`` in the JSON); nothing is re-run or tuned away when it is missed.
@@ -67,13 +80,30 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from colav_env.atomic import atomic_write_json, atomic_write_text
-from colav_env.config import RewardConfig
+from colav_env.atomic import atomic_write_text
+from colav_env.config import RewardConfig, make_config
+from train import artefacts as art
 from train import evaluate as ev
 from train import ppo
-from train.cli import dataclass_parser, parse_into
+from train.cli import Interrupts, dataclass_parser, given_fields, parse_into
+from train.rundir import (
+    PartialRecord,
+    RunLock,
+    check_out,
+    read_record,
+    remove_outputs,
+    resumed_args,
+)
 
-__all__ = ["Args", "TUNING", "run", "table", "main"]
+__all__ = ["Args", "TUNING", "run", "table", "main", "Experiment", "OUTPUTS", "plan"]
+
+PROG = "train.n_agents"
+#: what a run writes into --out (an earlier run's: refused, deleted by --overwrite)
+OUTPUTS = ("summary.json", "summary.md", "episodes", "ppo_shielded", "ppo_unshielded")
+#: what may differ from the recorded run on --resume (nothing that changes a result)
+RESUME_MAY_CHANGE = ("out", "resume", "overwrite", "progress", "n_scenes_eval")
+#: train.ppo arguments that do not tell two trainings apart (a kept training may differ)
+_TRAINING_SAME_DESPITE = ("out", "overwrite", "resume", "progress_bar", "sb3_zip", "threads")
 
 #: the trial runs behind the default hyperparameters (N = 4 circle, R = 7 m, crosstalk 0.1,
 #: K = 3, shielded, seed 0): what differed from the defaults, the agent-steps, the wall time
@@ -165,6 +195,11 @@ class Args:
     """torch threads in training"""
     progress: bool = False
     """progress bars (training and evaluation)"""
+    resume: bool = False
+    """continue the run in --out with its recorded settings: keep its complete trainings and
+    evaluation rows, do the rest"""
+    overwrite: bool = False
+    """let a fresh run delete an earlier run's outputs in --out"""
 
     def __post_init__(self) -> None:
         if len(self.eval_max_cycles) != len(self.eval_n):
@@ -179,6 +214,23 @@ class Args:
             raise ValueError("the experiment is about N >= 3 agents (N = 2: train.demo)")
         if not (math.isfinite(self.time_limit) and self.time_limit > 0):
             raise ValueError(f"--time-limit must be > 0 seconds, got {self.time_limit}")
+        if min(self.eval_max_cycles) < 1 or self.max_cycles < 1:
+            raise ValueError("--max-cycles and --eval-max-cycles must be >= 1")
+        if self.resume and self.overwrite:
+            raise ValueError("--resume and --overwrite exclude each other")
+        for name in ("R", "learning_rate", "gamma", "gae_lambda", "clip_range"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"--{name.replace('_', '-')} must be finite and > 0, got "
+                                 f"{getattr(self, name)}")  # fmt: skip
+        for name in ("crosstalk", "ent_coef"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0, got "
+                                 f"{getattr(self, name)}")  # fmt: skip
+        for name in ("reward_progress", "reward_success", "reward_collision", "reward_effort",
+                     "reward_time"):  # fmt: skip
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"--{name.replace('_', '-')} must be finite, got "
+                                 f"{getattr(self, name)}")  # fmt: skip
 
 
 def _reward(a: Args) -> RewardConfig:
@@ -194,7 +246,7 @@ def ppo_args(a: Args, *, shield: bool, timesteps: int, time_limit: float | None)
     return ppo.Args(**{
         **own, "out": str(Path(a.out) / name), "shield": shield, "n_agents": a.train_n,
         "scenario": "circle", "timesteps": timesteps, "time_limit": time_limit,
-        "overwrite": True, "sb3_zip": False, "progress_bar": a.progress,
+        "overwrite": True, "resume": None, "sb3_zip": False, "progress_bar": a.progress,
         "checkpoint_every": max(a.timesteps, 1),
     })  # fmt: skip
 
@@ -213,108 +265,256 @@ def _train(args: ppo.Args) -> dict[str, Any]:
     return {**run_info, "process_wall_s": time.perf_counter() - t0, "out": args.out}
 
 
-def run(a: Args) -> dict[str, Any]:
-    """Train, evaluate and write the results; returns the summary written to JSON."""
-    t_start = time.perf_counter()
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "episodes").mkdir(exist_ok=True)
-    training: dict[str, Any] = {}
-    load = {"start": os.getloadavg()}  # (1, 5, 15 min): the machine is shared
-    code = _code_version()  # now: other work may commit to this checkout during the run
-    print(f"train.n_agents: training behind the shield at N = {a.train_n} (at most "
-          f"{a.timesteps:,} agent-steps or {a.time_limit:g} s)", flush=True)  # fmt: skip
-    training["shielded"] = _train(
-        ppo_args(a, shield=True, timesteps=a.timesteps, time_limit=a.time_limit)
+def row_name(label: str, shield: bool, n_agents: int) -> str:
+    """An evaluation row's name: ``PPO trained shielded, shield on, N = 4``."""
+    return f"{label}, shield {'on' if shield else 'off'}, N = {n_agents}"
+
+
+def _trainings(a: Args) -> tuple[str, ...]:
+    return ("shielded", "unshielded") if a.unshielded else ("shielded",)
+
+
+def plan(a: Args) -> list[str]:
+    """The parts of a run, in order: the trainings, then every evaluation row."""
+    rows = [row_name(f"PPO trained {k}", shield, n) for n in a.eval_n
+            for k in _trainings(a) for shield in (True, False)]  # fmt: skip
+    return [f"training {k}" for k in _trainings(a)] + rows
+
+
+def _csv_path(out: Path, name: str) -> Path:
+    slug = name.replace(" ", "_").replace(",", "").replace("=", "")
+    return out / "episodes" / f"{slug.lower()}.csv"
+
+
+def _note(msg: str) -> None:
+    print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
+
+
+def _same(saved: Any, want: Any) -> bool:
+    return (list(saved) if isinstance(saved, list | tuple) else saved) == (
+        list(want) if isinstance(want, list | tuple) else want
     )
-    load["after shielded training"] = os.getloadavg()
-    budget = int(training["shielded"]["timesteps_trained"])
-    if a.unshielded:
-        print(f"train.n_agents: training without the shield, {budget:,} agent-steps",
-              flush=True)  # fmt: skip
-        training["unshielded"] = _train(
-            ppo_args(a, shield=False, timesteps=budget, time_limit=None)
-        )
-        load["after unshielded training"] = os.getloadavg()
-    policies = {f"PPO trained {k}": v["out"] for k, v in training.items()}
 
-    rows: dict[str, dict[str, Any]] = {}
-    designs: dict[str, Any] = {}
-    for n_agents, max_cycles in zip(a.eval_n, a.eval_max_cycles, strict=True):
-        for label, path in policies.items():
-            for shield in (True, False):
-                name = f"{label}, shield {'on' if shield else 'off'}, N = {n_agents}"
-                t0 = time.perf_counter()
-                summary, res = ev.evaluate(
-                    policy=path, shield=shield, episodes=a.episodes, seed=a.eval_seed,
-                    n_scenes=a.n_scenes_eval, crosstalk=a.crosstalk, progress=a.progress,
-                    **env_options(a, n_agents, max_cycles),
-                )  # fmt: skip
-                summary["wall_s"] = time.perf_counter() - t0
-                summary["n_agents"] = n_agents
-                summary["max_cycles"] = max_cycles
-                rows[name] = summary
-                if shield:
-                    designs[str(n_agents)] = summary["config"]["design"]
-                slug = name.replace(" ", "_").replace(",", "").replace("=", "")
-                ev.write_csv(out / "episodes" / f"{slug.lower()}.csv", res)
-                print(f"  {name}: success {summary['success_rate']:.3f}, collisions "
-                      f"{summary['collisions']}, violations {summary['violations']}, "
-                      f"certified {summary['certified_share']:.3f} "
-                      f"({summary['wall_s']:.0f} s)", flush=True)  # fmt: skip
 
-    key = f"PPO trained shielded, shield on, N = {a.train_n}"
-    s = rows.get(key)
-    shielded_wall = float(training["shielded"]["wall_s"])
-    target = {
-        "row": key,
-        "success_rate_at_least": 0.9,
-        "collisions": 0,
-        "training_wall_s_at_most": 900.0,
-        "success_rate": None if s is None else s["success_rate"],
-        "measured_collisions": None if s is None else s["collisions"],
-        "training_wall_s": shielded_wall,
-        "met": bool(
-            s is not None
-            and s["success_rate"] >= 0.9
-            and s["collisions"] == 0
-            and shielded_wall <= 900.0
-            and s["episodes"] >= 1000
-        ),  # fmt: skip
-    }
-    load["end"] = os.getloadavg()
-    unique = {json.dumps(_design_signature(d)) for d in designs.values()}
-    result = {
-        "args": dataclasses.asdict(a),
-        "argv": sys.argv,
-        "training": training,
-        "ppo_hyperparameters": {
-            k: v
-            for k, v in dataclasses.asdict(
-                ppo_args(a, shield=True, timesteps=budget, time_limit=a.time_limit)
-            ).items()
-            if k not in ("out", "overwrite", "sb3_zip", "progress_bar", "resume")
-        },  # fmt: skip
-        "env": {
-            "train": _jsonable(env_options(a, a.train_n, a.max_cycles)),
-            "eval": {
-                str(n): _jsonable(env_options(a, n, m))
-                for n, m in zip(a.eval_n, a.eval_max_cycles, strict=True)
-            },
-        },  # fmt: skip
-        "designs": designs,
-        "same_design_at_every_n": len(unique) <= 1,
-        "rows": rows,
-        "target": target,
-        "tuning": list(TUNING),
-        "load_average": load,
-        "code": code,
-        "cpu_count": os.cpu_count(),
-        "wall_s": time.perf_counter() - t_start,
-    }
-    atomic_write_json(out / "summary.json", result)
-    atomic_write_text(out / "summary.md", table(result))
-    return result
+def training_problem(a: Args, args: ppo.Args) -> str | None:
+    """Why the training run in ``args.out`` is not a complete training with these settings
+    (``None``: it is, and may be kept)."""
+    d = Path(args.out)
+    cfg_path = d / "config.json"
+    if not cfg_path.is_file():
+        return "it has no config.json"
+    try:
+        cfg = json.loads(cfg_path.read_text())
+        run_info, saved = cfg["run"], cfg["args"]
+        int(run_info["timesteps_trained"])
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return f"{cfg_path} records no finished training"
+    want = dataclasses.asdict(args)
+    for k, v in want.items():
+        if k not in _TRAINING_SAME_DESPITE and not _same(saved.get(k), v):
+            return f"it was trained with {k} = {saved.get(k)!r}, this run needs {v!r}"
+    if not (art.is_policy_dir(d) and (d / art.NORMALIZER_FILE).is_file()):
+        return f"it has no final {art.POLICY_FILE} and {art.NORMALIZER_FILE}"
+    try:
+        ev.load_policy(str(d), make_config(**env_options(a, a.train_n, a.max_cycles)), 0)
+    except ValueError as exc:
+        return f"its policy does not load ({exc})"
+    return None
+
+
+class Experiment:
+    """One run of the CLI: :meth:`run` takes the lock on ``--out``, applies the ``--out``
+    rules (:func:`train.rundir.check_out`), trains, evaluates and writes ``summary.json`` as
+    each part finishes. A signal (``KeyboardInterrupt`` under :class:`train.cli.Interrupts`)
+    propagates out of :meth:`run` with the finished parts written; :meth:`status` says how
+    far it got.
+
+    :param a: the parsed arguments (with ``--resume``: completed from the record)
+    :param flags: the fields the command line spells out (:func:`train.cli.given_fields`)
+    """
+
+    def __init__(self, a: Args, flags: set[str] | None = None) -> None:
+        self.a = a
+        self.flags = set(flags or ())
+        self.record: PartialRecord | None = None
+
+    def status(self) -> str:
+        rec = self.record
+        if rec is None:
+            return "nothing written"
+        return (f"{rec.status()}, marked partial (its 'missing' names the rest); "
+                "continue with --resume")  # fmt: skip
+
+    def run(self) -> dict[str, Any]:
+        out = Path(self.a.out)
+        with RunLock.for_dir(out, prog=PROG):
+            check_out(out, outputs=OUTPUTS, resume=self.a.resume, overwrite=self.a.overwrite)
+            old: dict[str, Any] = {}
+            if self.a.resume:
+                source = out / "summary.json"
+                old = read_record(source)
+                self.a = resumed_args(Args, self.a, self.flags, old.get("args"),
+                                      may_change=RESUME_MAY_CHANGE, source=source)  # fmt: skip
+                (out / "summary.md").unlink(missing_ok=True)  # written again at the end
+            elif self.a.overwrite:
+                gone = remove_outputs(out, OUTPUTS)
+                if gone:
+                    _note(f"--overwrite: removed {', '.join(gone)} from {out}")
+            return self._run(old)
+
+    def _run(self, old: dict[str, Any]) -> dict[str, Any]:
+        a = self.a
+        t_start = time.perf_counter()
+        out = Path(a.out)
+        (out / "episodes").mkdir(parents=True, exist_ok=True)
+        load = {"start": os.getloadavg()}  # (1, 5, 15 min): the machine is shared
+        code = _code_version()  # now: other work may commit to this checkout during the run
+        training: dict[str, Any] = {}
+        rows: dict[str, dict[str, Any]] = {}
+        designs: dict[str, Any] = {}
+        rec = self.record = PartialRecord(
+            out / "summary.json", plan(a), args=dataclasses.asdict(a), argv=sys.argv,
+            training=training, rows=rows, designs=designs, load_average=load, code=code,
+        )  # fmt: skip
+        if a.resume:
+            rec.fields["resumed_from"] = {"code": old.get("code"), "kept": []}
+        rec.write()
+        old_training = old.get("training") if isinstance(old.get("training"), dict) else {}
+        retrained: set[str] = set()
+
+        def train_or_keep(key: str, args: ppo.Args, intro: str) -> None:
+            problem = training_problem(a, args) if a.resume else "not resumed"
+            if problem is None:
+                run_info = json.loads((Path(args.out) / "config.json").read_text())["run"]
+                before = old_training.get(key) if isinstance(old_training.get(key), dict) else {}
+                training[key] = {**run_info, "process_wall_s": before.get("process_wall_s"),
+                                 "out": args.out}  # fmt: skip
+                rec.fields["resumed_from"]["kept"].append(f"training {key}")
+                _note(f"--resume: keeping {args.out} (complete: "
+                      f"{int(run_info['timesteps_trained']):,} agent-steps)")  # fmt: skip
+            else:
+                if a.resume:
+                    _note(f"--resume: training {args.out} again: {problem}")
+                retrained.add(key)
+                print(intro, flush=True)
+                training[key] = _train(args)
+            load[f"after {key} training"] = os.getloadavg()
+            rec.done(f"training {key}")
+
+        train_or_keep(
+            "shielded", ppo_args(a, shield=True, timesteps=a.timesteps, time_limit=a.time_limit),
+            f"{PROG}: training behind the shield at N = {a.train_n} (at most "
+            f"{a.timesteps:,} agent-steps or {a.time_limit:g} s)",
+        )  # fmt: skip
+        budget = int(training["shielded"]["timesteps_trained"])
+        if a.unshielded:
+            train_or_keep(
+                "unshielded", ppo_args(a, shield=False, timesteps=budget, time_limit=None),
+                f"{PROG}: training without the shield, {budget:,} agent-steps",
+            )  # fmt: skip
+        policies = {f"PPO trained {k}": (k, v["out"]) for k, v in training.items()}
+
+        old_rows = old.get("rows") if isinstance(old.get("rows"), dict) else {}
+        old_designs = old.get("designs") if isinstance(old.get("designs"), dict) else {}
+        for n_agents, max_cycles in zip(a.eval_n, a.eval_max_cycles, strict=True):
+            for label, (key, path) in policies.items():
+                for shield in (True, False):
+                    name = row_name(label, shield, n_agents)
+                    csv_path = _csv_path(out, name)
+                    if (key not in retrained and isinstance(old_rows.get(name), dict)
+                            and csv_path.is_file()
+                            and (not shield or str(n_agents) in old_designs)):  # fmt: skip
+                        rows[name] = old_rows[name]
+                        if shield:
+                            designs[str(n_agents)] = old_designs[str(n_agents)]
+                        rec.fields["resumed_from"]["kept"].append(name)
+                        _note(f"--resume: keeping the row {name!r} and {csv_path}")
+                        rec.done(name)
+                        continue
+                    t0 = time.perf_counter()
+                    summary, res = ev.evaluate(
+                        policy=path, shield=shield, episodes=a.episodes, seed=a.eval_seed,
+                        n_scenes=a.n_scenes_eval, crosstalk=a.crosstalk, progress=a.progress,
+                        **env_options(a, n_agents, max_cycles),
+                    )  # fmt: skip
+                    summary["wall_s"] = time.perf_counter() - t0
+                    summary["n_agents"] = n_agents
+                    summary["max_cycles"] = max_cycles
+                    ev.write_csv(csv_path, res)  # first: a recorded row has its CSV
+                    rows[name] = summary
+                    if shield:
+                        designs[str(n_agents)] = summary["config"]["design"]
+                    rec.done(name)
+                    print(f"  {name}: success {summary['success_rate']:.3f}, collisions "
+                          f"{summary['collisions']}, violations {summary['violations']}, "
+                          f"certified {summary['certified_share']:.3f} "
+                          f"({summary['wall_s']:.0f} s)", flush=True)  # fmt: skip
+        order = plan(a)
+        ordered = {k: rows[k] for k in order if k in rows}
+        rows.clear()
+        rows.update(ordered)
+
+        key = f"PPO trained shielded, shield on, N = {a.train_n}"
+        s = rows.get(key)
+        shielded_wall = float(training["shielded"]["wall_s"])
+        target = {
+            "row": key,
+            "success_rate_at_least": 0.9,
+            "collisions": 0,
+            "training_wall_s_at_most": 900.0,
+            "success_rate": None if s is None else s["success_rate"],
+            "measured_collisions": None if s is None else s["collisions"],
+            "training_wall_s": shielded_wall,
+            "met": bool(
+                s is not None
+                and s["success_rate"] >= 0.9
+                and s["collisions"] == 0
+                and shielded_wall <= 900.0
+                and s["episodes"] >= 1000
+            ),  # fmt: skip
+        }
+        load["end"] = os.getloadavg()
+        unique = {json.dumps(_design_signature(d)) for d in designs.values()}
+        result = {
+            "args": dataclasses.asdict(a),
+            "argv": sys.argv,
+            "training": training,
+            "ppo_hyperparameters": {
+                k: v
+                for k, v in dataclasses.asdict(
+                    ppo_args(a, shield=True, timesteps=budget, time_limit=a.time_limit)
+                ).items()
+                if k not in ("out", "overwrite", "sb3_zip", "progress_bar", "resume")
+            },  # fmt: skip
+            "env": {
+                "train": _jsonable(env_options(a, a.train_n, a.max_cycles)),
+                "eval": {
+                    str(n): _jsonable(env_options(a, n, m))
+                    for n, m in zip(a.eval_n, a.eval_max_cycles, strict=True)
+                },
+            },  # fmt: skip
+            "designs": designs,
+            "same_design_at_every_n": len(unique) <= 1,
+            "rows": rows,
+            "target": target,
+            "tuning": list(TUNING),
+            "load_average": load,
+            "code": code,
+            "cpu_count": os.cpu_count(),
+            "wall_s": time.perf_counter() - t_start,
+        }
+        if a.resume:
+            result["resumed_from"] = rec.fields["resumed_from"]
+        rec.write(**result)
+        result = {**rec.fields, "partial": rec.partial, "missing": rec.missing}
+        atomic_write_text(out / "summary.md", table(result))
+        return result
+
+
+def run(a: Args, flags: set[str] | None = None) -> dict[str, Any]:
+    """Train, evaluate and write the results (:class:`Experiment`); returns the summary
+    written to JSON."""
+    return Experiment(a, flags).run()
 
 
 def _design_signature(d: dict[str, Any]) -> list:
@@ -412,14 +612,20 @@ def _num(v: float | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = dataclass_parser(Args, prog="python -m train.n_agents",
+    p = dataclass_parser(Args, prog=f"python -m {PROG}",
                          description=__doc__.split("\n")[0])  # fmt: skip
     a = parse_into(Args, p, argv)
-    try:
-        result = run(a)
-    except ValueError as exc:
-        print(f"train.n_agents: {exc}", file=sys.stderr)
-        return 2
+    job = Experiment(a, given_fields(p, argv))
+    with Interrupts() as stop:
+        try:
+            result = job.run()
+        except ValueError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"{PROG}: {stop.name or 'interrupted'}: PARTIAL, {job.status()}",
+                  file=sys.stderr)  # fmt: skip
+            return stop.exit_code()
     print(table(result), end="")
     return 0
 

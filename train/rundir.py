@@ -84,6 +84,7 @@ class RunLock:
         self.prog = prog
         self.what = what
         self._mine: str | None = None
+        self._made_dir = False  # acquire() created the lock's directory
 
     @classmethod
     def for_dir(cls, out: str | Path, *, prog: str, flag: str = "--out") -> RunLock:
@@ -125,6 +126,7 @@ class RunLock:
         """Take the lock, or raise ``ValueError`` if another live process holds it."""
         if self._mine is not None:
             raise RuntimeError(f"{self.path} is already held by this RunLock")
+        self._made_dir = not self.path.parent.exists()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         mine = self._content()
         for _ in range(10):
@@ -183,7 +185,9 @@ class RunLock:
             aside.unlink(missing_ok=True)
 
     def release(self) -> None:
-        """Give the lock up (removes the file if it is still this lock's)."""
+        """Give the lock up: remove the file if it is still this lock's, and the directory
+        :meth:`acquire` created for it if nothing else went there (a refused run leaves no
+        empty ``--out`` behind)."""
         if self._mine is None:
             return
         try:
@@ -193,6 +197,8 @@ class RunLock:
             pass  # removed by hand: nothing to give up
         finally:
             self._mine = None
+        if self._made_dir and self.path.parent.is_dir() and not any(self.path.parent.iterdir()):
+            self.path.parent.rmdir()
 
     def __enter__(self) -> RunLock:
         return self.acquire()
