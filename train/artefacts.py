@@ -19,6 +19,15 @@ A run directory ``DIR/`` holds the final policy (``policy.safetensors``,
 four (written to a temporary directory, then renamed: a crash never leaves half of one), and
 ``DIR/checkpoints/latest.json`` names the newest. A damaged file raises
 :class:`ArtefactError`, a ``ValueError`` whose message starts with the file's path.
+
+Files are input like any other. Before a policy is built (:func:`read_policy_file`), its
+metadata's types, the layer count and widths and the parameter count are checked against
+:data:`MAX_LAYERS`, :data:`MAX_LAYER_WIDTH` and :data:`MAX_POLICY_PARAMETERS`, every tensor's
+name, shape and dtype against what the declared ``net_arch``/``obs_dim``/action size make,
+and every value for being finite; a file larger than the limit allows is not read at all.
+Every ``vecnormalize.json`` field and every ``state.json`` counter is type- and
+range-checked. A safetensors header is written with sorted keys, so the same tensors and
+metadata always give the same bytes (a hash check of a run's files works).
 """
 
 from __future__ import annotations
@@ -26,8 +35,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import struct
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +67,15 @@ __all__ = [
     "read_checkpoint",
     "latest_checkpoint",
     "is_policy_dir",
+    "PolicyFile",
+    "read_policy_file",
+    "build_policy",
+    "policy_parameter_count",
+    "policy_size_problem",
+    "remove_stale_temporaries",
+    "MAX_LAYERS",
+    "MAX_LAYER_WIDTH",
+    "MAX_POLICY_PARAMETERS",
 ]
 
 #: format tag in every file's metadata
@@ -67,6 +87,15 @@ STATE_FILE = "state.json"
 LATEST_FILE = "latest.json"
 #: activations a policy file may name (looked up in ``torch.nn`` only from this list)
 ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU")
+#: the most hidden layers a policy file may declare (train.ppo's default has 2)
+MAX_LAYERS = 16
+#: the widest hidden layer a policy file may declare (train.ppo's default is 128)
+MAX_LAYER_WIDTH = 4096
+#: the most parameters a policy may have: 2^24, 64 MiB of float32 (the default 2-agent
+#: policy has about 36,000); train.ppo refuses a --net-arch beyond it
+MAX_POLICY_PARAMETERS = 2**24
+#: bytes a safetensors header may take beyond its tensors' data
+_HEADER_SLACK = 1 << 16
 
 
 class ArtefactError(ValueError):
@@ -78,19 +107,45 @@ class ArtefactError(ValueError):
 
 
 # ---------------------------------------------------------------------- safetensors I/O
+def _canonical_header(data: bytes) -> bytes:
+    """``data`` (a safetensors file) with its JSON header rewritten in sorted key order.
+
+    safetensors keeps the metadata in a hash map whose order changes from one call to the
+    next, so the same tensors and metadata gave different bytes. The data offsets are
+    relative to the end of the header, so only the header changes; it is padded with spaces
+    to a multiple of 8 bytes as safetensors pads it (the data stays aligned)."""
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8 : 8 + n])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    return struct.pack("<Q", len(text)) + text + data[8 + n :]
+
+
 def _write_safetensors(path: Path, tensors: dict, metadata: dict[str, str]) -> None:
+    """Write tensors and metadata; the same ones give the same bytes whatever the dicts'
+    order (tensors and header keys sorted by name)."""
     from safetensors.torch import save
 
-    data = save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, metadata)
+    ordered = {k: tensors[k].detach().cpu().contiguous() for k in sorted(tensors)}
+    data = _canonical_header(save(ordered, {k: metadata[k] for k in sorted(metadata)}))
     atomic_write(path, lambda fh: fh.write(data), mode="wb")
 
 
-def _read_safetensors(path: Path, what: str) -> tuple[dict, dict[str, str]]:
-    """(tensors, metadata) of a safetensors file, checked to be one of ours."""
+def _read_safetensors(
+    path: Path, what: str, *, max_bytes: int | None = None
+) -> tuple[dict, dict[str, str]]:
+    """(tensors, metadata) of a safetensors file, checked to be one of ours and, with
+    ``max_bytes``, refused unread if larger."""
     from safetensors.torch import load
 
     if not path.is_file():
         raise ArtefactError(path, f"no such file (the {what})")
+    size = path.stat().st_size
+    if max_bytes is not None and size > max_bytes:
+        raise ArtefactError(
+            path, f"{size:,} bytes, larger than a {what} within the limit of "
+            f"{MAX_POLICY_PARAMETERS:,} parameters can be ({max_bytes:,} bytes); not read"
+        )  # fmt: skip
     data = path.read_bytes()
     if len(data) < 8:
         raise ArtefactError(path, f"truncated: {len(data)} bytes, not a safetensors {what}")
@@ -101,11 +156,13 @@ def _read_safetensors(path: Path, what: str) -> tuple[dict, dict[str, str]]:
         )
     try:
         header = json.loads(data[8 : 8 + n])
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, bad UTF-8, huge ints
         raise ArtefactError(path, f"not a safetensors file (unreadable header: {exc})") from None
     if not isinstance(header, dict):
         raise ArtefactError(path, "not a safetensors file (header is not an object)")
     meta = header.get("__metadata__") or {}
+    if not isinstance(meta, dict):
+        raise ArtefactError(path, "not a safetensors file (__metadata__ is not an object)")
     if meta.get("format") != FORMAT:
         raise ArtefactError(
             path, f"not a {FORMAT} {what} (format tag {meta.get('format')!r}); write it with "
@@ -118,13 +175,35 @@ def _read_safetensors(path: Path, what: str) -> tuple[dict, dict[str, str]]:
     return tensors, meta
 
 
+def _check_finite(path: Path, tensors: dict) -> None:
+    """Refuse a floating-point tensor holding NaN or ±inf, naming it."""
+    import torch
+
+    for name in sorted(tensors):
+        t = tensors[name]
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise ArtefactError(
+                path, f"tensor {name!r} holds non-finite values ({bad} of {t.numel()} NaN or "
+                "±inf): a diverged or damaged training run"
+            )  # fmt: skip
+
+
 def _meta_json(path: Path, meta: dict[str, str], key: str) -> Any:
     if key not in meta:
         raise ArtefactError(path, f"metadata lacks {key!r}")
     try:
         return json.loads(meta[key])
-    except json.JSONDecodeError as exc:
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, huge ints
         raise ArtefactError(path, f"metadata {key!r} is not JSON ({exc})") from None
+
+
+def _shown(v: Any) -> str:
+    """``repr(v)``, at most 60 characters (a crafted value may be megabytes long)."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**40:
+        return f"a {len(str(abs(v)))}-digit integer"
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 # ---------------------------------------------------------------------- the policy
@@ -148,41 +227,172 @@ def save_policy(path: str | Path, policy, *, net_arch: list[int]) -> Path:
     return path
 
 
-def load_policy_file(path: str | Path):
-    """The SB3 ``ActorCriticPolicy`` saved by :func:`save_policy`, in evaluation mode."""
+def policy_parameter_count(obs_dim: int, act_dim: int, net_arch: list[int]) -> int:
+    """Parameters of SB3's ``ActorCriticPolicy`` for flat Box spaces: policy and value
+    networks of ``net_arch`` each, the action and value heads and ``log_std``."""
+    widths = [obs_dim, *net_arch]
+    hidden = sum(a * b + b for a, b in zip(widths, widths[1:], strict=False))
+    last = widths[-1]
+    return 2 * hidden + (last * act_dim + act_dim) + (last + 1) + act_dim
+
+
+def policy_size_problem(obs_dim: int, act_dim: int, net_arch: list[int]) -> str | None:
+    """Why a policy of these sizes exceeds the limits (:data:`MAX_LAYERS`,
+    :data:`MAX_LAYER_WIDTH`, :data:`MAX_POLICY_PARAMETERS`), or ``None``."""
+    if len(net_arch) > MAX_LAYERS:
+        return f"{len(net_arch)} hidden layers, at most {MAX_LAYERS} layers are allowed"
+    if net_arch and max(net_arch) > MAX_LAYER_WIDTH:
+        return f"a layer of width {max(net_arch):,}, at most {MAX_LAYER_WIDTH} is allowed"
+    count = policy_parameter_count(obs_dim, act_dim, net_arch)
+    if count > MAX_POLICY_PARAMETERS:
+        return (
+            f"{count:,} parameters (obs_dim {obs_dim:,}, {act_dim} actions, net_arch "
+            f"{net_arch}), over the limit of {MAX_POLICY_PARAMETERS:,}"
+        )
+    return None
+
+
+def _policy_shapes(obs_dim: int, act_dim: int, net_arch: list[int]) -> dict[str, tuple]:
+    """The state_dict shapes of SB3's ``ActorCriticPolicy`` (MlpPolicy, flat Box spaces)."""
+    shapes: dict[str, tuple] = {"log_std": (act_dim,)}
+    widths = [obs_dim, *net_arch]
+    for net in ("policy_net", "value_net"):
+        for i, (a, b) in enumerate(zip(widths, widths[1:], strict=False)):
+            shapes[f"mlp_extractor.{net}.{2 * i}.weight"] = (b, a)
+            shapes[f"mlp_extractor.{net}.{2 * i}.bias"] = (b,)
+    shapes["action_net.weight"], shapes["action_net.bias"] = (act_dim, widths[-1]), (act_dim,)
+    shapes["value_net.weight"], shapes["value_net.bias"] = (1, widths[-1]), (1,)
+    return shapes
+
+
+@dataclass(frozen=True)
+class PolicyFile:
+    """A ``policy.safetensors`` read and checked by :func:`read_policy_file`; nothing built.
+
+    :param tensors: tensor name -> float32 tensor, the shapes ``net_arch`` and the spaces make
+    :param action_low: (act_dim,) float32 lower action bounds (``action_high`` the upper)
+    """
+
+    path: Path
+    tensors: dict
+    net_arch: list[int]
+    activation: str
+    obs_dim: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.action_low.shape[0])
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _max_policy_bytes(params: int) -> int:
+    return 4 * params + _HEADER_SLACK
+
+
+def read_policy_file(path: str | Path) -> PolicyFile:
+    """Read and check a ``policy.safetensors`` written by :func:`save_policy`, building
+    nothing: metadata types, the size limits, then every tensor's name, shape, dtype and
+    values against what the metadata declares. Raises :class:`ArtefactError`."""
+    import torch
+
+    path = Path(path)
+    tensors, meta = _read_safetensors(
+        path, "policy", max_bytes=_max_policy_bytes(MAX_POLICY_PARAMETERS)
+    )
+    net_arch = _meta_json(path, meta, "net_arch")
+    obs_dim = _meta_json(path, meta, "obs_dim")
+    low = _meta_json(path, meta, "action_low")
+    high = _meta_json(path, meta, "action_high")
+    activation = meta.get("activation")
+    if activation not in ACTIVATIONS:
+        raise ArtefactError(path, f"activation {_shown(activation)} is not one of {ACTIVATIONS}")
+    if not (isinstance(net_arch, list) and all(_is_int(h) and h > 0 for h in net_arch)):
+        raise ArtefactError(
+            path, f"metadata net_arch must be a list of positive layer sizes, got "
+            f"{_shown(net_arch)}"
+        )  # fmt: skip
+    if not (_is_int(obs_dim) and obs_dim > 0):
+        raise ArtefactError(path, f"metadata obs_dim must be an integer > 0, got {_shown(obs_dim)}")
+    bounds = []
+    for key, b in (("action_low", low), ("action_high", high)):
+        ok = (
+            isinstance(b, list)
+            and 0 < len(b) <= MAX_LAYER_WIDTH
+            and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in b
+            )
+        )
+        if not ok:
+            raise ArtefactError(
+                path, f"metadata {key} must be a non-empty list of finite numbers, got "
+                f"{_shown(b)}"
+            )  # fmt: skip
+        bounds.append(np.asarray(b, dtype=np.float32))
+    low_a, high_a = bounds
+    if low_a.shape != high_a.shape or not (low_a < high_a).all():
+        raise ArtefactError(
+            path, f"metadata action bounds must be of one length with low < high, got "
+            f"{_shown(low)} and {_shown(high)}"
+        )  # fmt: skip
+    act_dim = int(low_a.shape[0])
+    problem = policy_size_problem(obs_dim, act_dim, net_arch)
+    if problem is not None:
+        raise ArtefactError(path, f"metadata net_arch/obs_dim declare {problem}; not built")
+    want = _policy_shapes(obs_dim, act_dim, net_arch)
+    extra = sorted(set(tensors) - set(want))
+    if extra:
+        raise ArtefactError(path, f"tensors {_shown(extra)} are not part of an SB3 policy")
+    declared = f"net_arch {net_arch}, obs_dim {obs_dim}, {act_dim} actions"
+    for name, shape in want.items():
+        if name not in tensors:
+            raise ArtefactError(path, f"lacks tensor {name!r} that {declared} needs")
+        t = tensors[name]
+        if tuple(t.shape) != shape:
+            raise ArtefactError(
+                path, f"tensor {name!r} has shape {tuple(t.shape)}, {declared} needs {shape}"
+            )
+        if t.dtype != torch.float32:
+            raise ArtefactError(path, f"tensor {name!r} is {t.dtype}, not torch.float32")
+    _check_finite(path, tensors)
+    return PolicyFile(path, tensors, list(net_arch), activation, obs_dim, low_a, high_a)
+
+
+def build_policy(pf: PolicyFile):
+    """The SB3 ``ActorCriticPolicy`` of a checked :class:`PolicyFile`, in evaluation mode
+    (built without the orthogonal initialisation: every weight is loaded from the file)."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    path = Path(path)
-    tensors, meta = _read_safetensors(path, "policy")
-    net_arch = _meta_json(path, meta, "net_arch")
-    obs_dim = _meta_json(path, meta, "obs_dim")
-    low = np.asarray(_meta_json(path, meta, "action_low"), dtype=np.float32)
-    high = np.asarray(_meta_json(path, meta, "action_high"), dtype=np.float32)
-    activation = meta.get("activation")
-    if activation not in ACTIVATIONS:
-        raise ArtefactError(path, f"activation {activation!r} is not one of {ACTIVATIONS}")
-    if not (isinstance(net_arch, list) and all(isinstance(h, int) and h > 0 for h in net_arch)):
-        raise ArtefactError(path, f"net_arch must be positive layer sizes, got {net_arch!r}")
-    if not (isinstance(obs_dim, int) and obs_dim > 0) or low.shape != high.shape or low.ndim != 1:
-        raise ArtefactError(path, f"bad spaces: obs_dim {obs_dim!r}, action bounds {low}, {high}")
     policy = ActorCriticPolicy(
-        gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32),
-        gym.spaces.Box(low, high, dtype=np.float32),
+        gym.spaces.Box(-np.inf, np.inf, (pf.obs_dim,), np.float32),
+        gym.spaces.Box(pf.action_low, pf.action_high, dtype=np.float32),
         lambda _: 0.0,
-        net_arch=net_arch,
-        activation_fn=getattr(torch.nn, activation),
+        net_arch=list(pf.net_arch),
+        activation_fn=getattr(torch.nn, pf.activation),
+        ortho_init=False,
     )
     try:
-        policy.load_state_dict(tensors, strict=True)
-    except RuntimeError as exc:
+        policy.load_state_dict(pf.tensors, strict=True)
+    except RuntimeError as exc:  # cannot happen after read_policy_file's checks: say so
         first = str(exc).strip().splitlines()
         raise ArtefactError(
-            path, f"tensors do not fit the policy ({' '.join(first)[:300]})"
+            pf.path, f"tensors do not fit the policy ({' '.join(first)[:300]})"
         ) from None
     policy.set_training_mode(False)
     return policy
+
+
+def load_policy_file(path: str | Path):
+    """The SB3 ``ActorCriticPolicy`` saved by :func:`save_policy`, in evaluation mode
+    (:func:`read_policy_file`'s checks first, then :func:`build_policy`)."""
+    return build_policy(read_policy_file(path))
 
 
 # ---------------------------------------------------------------------- VecNormalize
@@ -231,11 +441,31 @@ def save_normalizer(path: str | Path, vn) -> Path:
     return atomic_write_json(path, d)
 
 
-_NORMALIZER_KEYS = {
-    "norm_obs": bool, "norm_reward": bool, "clip_obs": float, "clip_reward": float,
-    "epsilon": float, "gamma": float, "obs_mean": list, "obs_var": list, "obs_count": float,
-    "ret_mean": float, "ret_var": float, "ret_count": float,
+#: each vecnormalize.json field: its kind and its range ("" for any finite number)
+_NORMALIZER_FIELDS = {
+    "norm_obs": ("bool", ""), "norm_reward": ("bool", ""),
+    "clip_obs": ("number", "> 0"), "clip_reward": ("number", "> 0"),
+    "epsilon": ("number", "> 0"), "gamma": ("number", "in (0, 1]"),
+    "obs_mean": ("list", ""), "obs_var": ("list", ">= 0"), "obs_count": ("number", "> 0"),
+    "ret_mean": ("number", ""), "ret_var": ("number", ">= 0"), "ret_count": ("number", "> 0"),
 }  # fmt: skip
+
+
+def _in_range(x: float, rng: str) -> bool:
+    if not math.isfinite(x):
+        return False
+    return {"": True, "> 0": x > 0, ">= 0": x >= 0, "in (0, 1]": 0 < x <= 1}[rng]
+
+
+def _number(v: Any) -> float | None:
+    """``v`` as a float if it is a JSON number (not a bool), else ``None``; a number too
+    large for a float (a 400-digit integer) becomes inf."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf
 
 
 def _read_json(path: Path, *, missing: str, wrong: str) -> dict[str, Any]:
@@ -245,7 +475,7 @@ def _read_json(path: Path, *, missing: str, wrong: str) -> dict[str, Any]:
         raise ArtefactError(path, missing)
     try:
         d = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, bad UTF-8, huge ints
         raise ArtefactError(path, f"not JSON (truncated?): {exc}") from None
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise ArtefactError(path, wrong)
@@ -253,22 +483,40 @@ def _read_json(path: Path, *, missing: str, wrong: str) -> dict[str, Any]:
 
 
 def read_normalizer(path: str | Path) -> dict[str, Any]:
-    """The statistics saved by :func:`save_normalizer`, checked."""
+    """The statistics saved by :func:`save_normalizer`, each field's type and range checked
+    (numbers returned as floats, the two lists as lists of floats)."""
     path = Path(path)
     d = _read_json(path, missing="no such file (the observation statistics)",
                    wrong=f"not {FORMAT} observation statistics")  # fmt: skip
-    for key, kind in _NORMALIZER_KEYS.items():
+    out: dict[str, Any] = {"format": FORMAT}
+    for key, (kind, rng) in _NORMALIZER_FIELDS.items():
         v = d.get(key)
-        ok = isinstance(v, kind) or (
-            kind is float and isinstance(v, int) and not isinstance(v, bool)
-        )
-        if not ok:
-            raise ArtefactError(path, f"{key!r} must be a {kind.__name__}, got {v!r}")
-    if len(d["obs_mean"]) != len(d["obs_var"]):
+        where = "" if rng == "" else f" {rng}"
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise ArtefactError(path, f"{key!r} must be true or false, got {_shown(v)}")
+            out[key] = v
+        elif kind == "number":
+            x = _number(v)
+            if x is None or not _in_range(x, rng):
+                raise ArtefactError(path, f"{key!r} must be a finite number{where}, got "
+                                          f"{_shown(v)}")  # fmt: skip
+            out[key] = x
+        else:
+            if not (isinstance(v, list) and v):
+                raise ArtefactError(path, f"{key!r} must be a non-empty list of finite "
+                                          f"numbers{where}, got {_shown(v)}")  # fmt: skip
+            xs = [_number(e) for e in v]
+            for i, (e, x) in enumerate(zip(v, xs, strict=True)):
+                if x is None or not _in_range(x, rng):
+                    raise ArtefactError(path, f"{key!r} must hold finite numbers{where}, "
+                                              f"got entry {i} = {_shown(e)}")  # fmt: skip
+            out[key] = xs
+    if len(out["obs_mean"]) != len(out["obs_var"]):
         raise ArtefactError(
-            path, f"obs_mean has {len(d['obs_mean'])} entries, obs_var {len(d['obs_var'])}"
+            path, f"obs_mean has {len(out['obs_mean'])} entries, obs_var {len(out['obs_var'])}"
         )
-    return d
+    return out
 
 
 def obs_normalizer(path: str | Path) -> ObsNormalizer:
@@ -379,7 +627,11 @@ def _save_optimizer(path: Path, optimizer) -> None:
 
 
 def _read_optimizer(path: Path) -> dict:
-    tensors, meta = _read_safetensors(path, "optimizer state")
+    # Adam keeps two moments per parameter (and a step count): twice a policy's size
+    tensors, meta = _read_safetensors(
+        path, "optimizer state", max_bytes=2 * _max_policy_bytes(MAX_POLICY_PARAMETERS)
+    )
+    _check_finite(path, tensors)
     groups = _meta_json(path, meta, "param_groups")
     scalars = _meta_json(path, meta, "scalars")
     state: dict[int, dict[str, Any]] = {}
@@ -420,14 +672,73 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     state = _read_json(state_path, missing="no such file: not a train.ppo checkpoint",
                        wrong=f"not a {FORMAT} checkpoint state")  # fmt: skip
     for key in ("num_timesteps", "n_updates"):
-        if not (isinstance(state.get(key), int) and state[key] >= 0):
+        if not (_is_int(state.get(key)) and state[key] >= 0):
             raise ArtefactError(
-                state_path, f"{key!r} must be an integer >= 0, got {state.get(key)!r}"
+                state_path, f"{key!r} must be an integer >= 0, got {_shown(state.get(key))}"
             )
-    wall = state.get("wall_s")
-    if not (isinstance(wall, (int, float)) and math.isfinite(wall) and wall >= 0):
-        raise ArtefactError(state_path, f"'wall_s' must be a finite number >= 0, got {wall!r}")
-    policy, _ = _read_safetensors(path / POLICY_FILE, "policy")
+    wall = _number(state.get("wall_s"))
+    if wall is None or not _in_range(wall, ">= 0"):
+        raise ArtefactError(
+            state_path, f"'wall_s' must be a finite number >= 0, got {_shown(state.get('wall_s'))}"
+        )
+    state = {**state, "wall_s": wall}
+    policy = read_policy_file(path / POLICY_FILE).tensors
     optimizer = _read_optimizer(path / OPTIMIZER_FILE)
     normalizer = read_normalizer(path / NORMALIZER_FILE)
     return Checkpoint(path, policy, optimizer, normalizer, state)
+
+
+# ---------------------------------------------------------------------- stale temporaries
+#: tempfile's random part: 8 characters of ``tempfile._RandomNameSequence``
+_RANDOM = r"[a-z0-9_]{8}"
+#: what save_checkpoint's mkdtemp calls name: ``.step_N.XXXXXXXX.tmp`` (a checkpoint being
+#: written) and ``.step_N.XXXXXXXX.old`` (the one it replaces, moved aside)
+_CHECKPOINT_TMP = re.compile(rf"^\.(step_\d+)\.{_RANDOM}\.(tmp|old)$")
+
+
+def _atomic_tmp(names: tuple[str, ...]) -> re.Pattern:
+    """atomic_write's temporary file names for these destinations: ``.NAME.XXXXXXXX.tmp``."""
+    alts = "|".join(re.escape(n) for n in names)
+    return re.compile(rf"^\.({alts})\.{_RANDOM}\.tmp$")
+
+
+def remove_stale_temporaries(checkpoints: str | Path, run_files: tuple[str, ...] = (),
+                             run_dir: str | Path | None = None) -> list[Path]:  # fmt: skip
+    """Delete what an interrupted (SIGKILLed) write left in a run, and only that.
+
+    In ``checkpoints``: :func:`save_checkpoint`'s ``.step_N.XXXXXXXX.tmp`` directories and
+    the ``.latest.json.XXXXXXXX.tmp`` files of ``atomic_write``. A ``.step_N.XXXXXXXX.old``
+    directory holds the checkpoint ``step_N`` that a re-save moved aside: it is put back if
+    ``step_N`` is missing (the kill fell between the two renames), else deleted. In
+    ``run_dir``, the ``.NAME.XXXXXXXX.tmp`` files of each name in ``run_files``. Nothing
+    else is touched: the names are matched exactly as the writers make them, and only
+    directories or files as they make them (never through a symbolic link).
+
+    :return: the paths removed (or put back), sorted
+    """
+    removed: list[Path] = []
+    checkpoints = Path(checkpoints)
+    latest_tmp = _atomic_tmp((LATEST_FILE,))
+    for p in sorted(checkpoints.iterdir()) if checkpoints.is_dir() else []:
+        m = _CHECKPOINT_TMP.match(p.name)
+        if m and p.is_dir() and not p.is_symlink():
+            moved = p / m.group(1)
+            final = checkpoints / m.group(1)
+            if m.group(2) == "old" and moved.is_dir() and not final.exists():
+                os.replace(moved, final)
+            shutil.rmtree(p)
+            removed.append(p)
+        elif latest_tmp.match(p.name) and p.is_file() and not p.is_symlink():
+            p.unlink()
+            removed.append(p)
+    if run_dir is not None and run_files and Path(run_dir).is_dir():
+        pattern = _atomic_tmp(run_files)
+        for p in sorted(Path(run_dir).iterdir()):
+            if pattern.match(p.name) and p.is_file() and not p.is_symlink():
+                p.unlink()
+                removed.append(p)
+    if removed:
+        print(f"note: removed {len(removed)} stale temporar{'y' if len(removed) == 1 else 'ies'} "
+              f"of an interrupted write: {', '.join(p.name for p in removed)}",
+              file=sys.stderr)  # fmt: skip
+    return sorted(removed)
