@@ -123,6 +123,46 @@ def _sb3_actions(policy, obs: np.ndarray) -> np.ndarray:
     return np.clip(act.numpy(), low, high).astype(np.float32)
 
 
+def _layout_words(lay: ObsLayout) -> str:
+    """A layout in words, e.g. ``n = 2, K = 1 neighbour, a 2-agent one-hot``."""
+    k = f"K = {lay.k} neighbour{'s' if lay.k != 1 else ''}"
+    return f"n = {lay.n}, {k}, " + (f"a {lay.n_id}-agent one-hot" if lay.n_id else "no one-hot")
+
+
+def check_policy_fits(path: str | Path, obs_dim: int, act_dim: int, config: EnvConfig) -> None:
+    """Refuse a saved policy whose observation or action size differs from ``config``'s,
+    saying which size each has and how to make them agree (an ``ArtefactError``)."""
+    from train import artefacts as art
+
+    env = ObsLayout.of(config)
+    if obs_dim != env.size:
+        try:
+            theirs = ObsLayout.infer(obs_dim)
+        except ValueError:
+            theirs = None
+        if theirs is None:
+            hint = "evaluate it with the env it was trained on (its config.json's n_agents, "
+            hint += "obs_neighbours)"
+        elif theirs.n_id:
+            hint = f"trained at N = {theirs.n_id} ({_layout_words(theirs)}): evaluate it with "
+            hint += f"--n-agents {theirs.n_id}"
+        else:
+            hint = f"trained with {_layout_words(theirs)}: evaluate it with --obs-neighbours "
+            hint += f"{theirs.k} (any --n-agents > 2)"
+        raise art.ArtefactError(
+            path,
+            f"the policy expects observations of {obs_dim} entries, this env gives {env.size} "
+            f"(N = {config.n_agents}, {_layout_words(env)}); {hint}, or train one for this "
+            f"env (train.ppo --n-agents {config.n_agents} --obs-neighbours K: a policy runs "
+            "at another N only with the same --obs-neighbours and no one-hot)",
+        )
+    if act_dim != config.n_dof:
+        raise art.ArtefactError(
+            path, f"the policy gives actions of {act_dim} entries, this env's agents have "
+            f"{config.n_dof} DOF (n_dof): evaluate it with the env it was trained on"
+        )  # fmt: skip
+
+
 class SafePolicy:
     """A policy saved by :mod:`train.ppo` as ``policy.safetensors`` + ``vecnormalize.json``
     (no pickle: see :mod:`train.artefacts`), deterministic and batched.
@@ -130,21 +170,26 @@ class SafePolicy:
     Called on observations (..., obs_dim), returns actions (..., n).
 
     :param path: the run (or checkpoint) directory, or its ``policy.safetensors``
+    :param config: the env it will run in: its observation and action sizes are checked
+        before the network is built (``None``: not checked)
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, config: EnvConfig | None = None) -> None:
         from train import artefacts as art
 
         path = Path(path)
         directory = path.parent if path.suffix == ".safetensors" else path
-        self.policy = art.load_policy_file(directory / art.POLICY_FILE)
+        pf = art.read_policy_file(directory / art.POLICY_FILE)  # checked, nothing built
+        if config is not None:
+            check_policy_fits(pf.path, pf.obs_dim, pf.act_dim, config)
         self.normalizer = art.obs_normalizer(directory / art.NORMALIZER_FILE)
-        if self.normalizer.mean.shape[0] != self.policy.observation_space.shape[0]:
+        if self.normalizer.mean.shape[0] != pf.obs_dim:
             raise art.ArtefactError(
                 directory / art.NORMALIZER_FILE,
                 f"statistics for {self.normalizer.mean.shape[0]} observation entries, the "
-                f"policy takes {self.policy.observation_space.shape[0]}",
+                f"policy takes {pf.obs_dim}",
             )
+        self.policy = art.build_policy(pf)
         self.path = str(directory)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -160,12 +205,16 @@ class TrainedPolicy:
     Both files are pickles that run code when loaded: only for files from a trusted source
     (``--trust-pickle``). Called on observations (..., obs_dim), returns deterministic actions
     (..., n).
+
+    :param config: the env it will run in: its observation and action sizes are checked
+        (``None``: not checked)
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, config: EnvConfig | None = None) -> None:
         import zipfile
 
         from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import VecNormalize
 
         from train.artefacts import ArtefactError
 
@@ -187,11 +236,34 @@ class TrainedPolicy:
         except (zipfile.BadZipFile, KeyError, ValueError, RuntimeError, EOFError, OSError,
                 pickle.UnpicklingError) as exc:  # fmt: skip
             raise ArtefactError(path, f"unreadable model ({type(exc).__name__}: {exc})") from None
+        obs_shape = self.model.observation_space.shape
+        act_shape = self.model.action_space.shape
+        if obs_shape is None or act_shape is None or len(obs_shape) != 1 or len(act_shape) != 1:
+            raise ArtefactError(
+                path, f"a model of observation shape {obs_shape} and action shape {act_shape}; "
+                "colav policies take flat Box observations and actions"
+            )  # fmt: skip
+        if config is not None:
+            check_policy_fits(path, obs_shape[0], act_shape[0], config)
         try:
             with vn_path.open("rb") as fh:
                 self.normalizer = pickle.load(fh)
-        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
+        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError,
+                ValueError, IndexError, KeyError) as exc:  # fmt: skip
             raise ArtefactError(vn_path, f"unreadable ({type(exc).__name__}: {exc})") from None
+        if not isinstance(self.normalizer, VecNormalize):
+            kind = type(self.normalizer)
+            raise ArtefactError(
+                vn_path, f"holds a {kind.__module__}.{kind.__qualname__}, not a "
+                "stable-baselines3 VecNormalize (the observation statistics train.ppo saves "
+                "beside model.zip)"
+            )  # fmt: skip
+        stats = getattr(getattr(self.normalizer, "obs_rms", None), "mean", None)
+        if np.shape(stats) != tuple(obs_shape):
+            raise ArtefactError(
+                vn_path, f"statistics of shape {np.shape(stats)}, the model takes observations "
+                f"of shape {tuple(obs_shape)}"
+            )  # fmt: skip
         self.path = str(path)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -228,14 +300,14 @@ def load_policy(
     if path.suffix in (".zip", ".pkl"):
         if not trust_pickle:
             raise _pickle_refused(spec, "a stable-baselines3 file")
-        return TrainedPolicy(path.with_suffix(".zip") if path.suffix == ".pkl" else path)
+        return TrainedPolicy(path.with_suffix(".zip") if path.suffix == ".pkl" else path, config)
     if path.suffix in (".pt", ".pth"):
         raise art.ArtefactError(
             path,
             f"a torch file (train.torchrl_mappo's policy.pt?); --policy takes {POLICY_FORMATS}",
         )
     if path.suffix == ".safetensors" or art.is_policy_dir(path):
-        return SafePolicy(path)
+        return SafePolicy(path, config)
     if path.is_dir() and (path / "learner_group").is_dir():
         if not trust_pickle:
             raise _pickle_refused(spec, "an RLlib checkpoint")
