@@ -22,7 +22,16 @@ checkpoint (or ``--resume DIR/checkpoints/step_N`` from that one) with the setti
 ``--threads``, ``--progress-bar`` and ``--sb3-zip`` may change, any other flag that differs
 is refused.
 Progress rows up to the checkpoint are kept and ``wall_s`` counts on from it. The resumed
-segment's scenes and sampling are seeded ``seed + N`` (N = the checkpoint's agent-steps).
+segment's scenes and sampling are seeded ``(seed + N) mod 2^32`` (N = the checkpoint's
+agent-steps; ``--seed`` is in [0, 2^32 − 1], numpy's seed range). The resumed run's
+``config.json`` is input like the command line: each saved argument's type and range is
+checked, naming the file and the key. A resume (or a fresh run) first removes the stale
+temporaries a killed checkpoint write left (``checkpoints/.step_N.XXXXXXXX.tmp``; only
+those names, :func:`train.artefacts.remove_stale_temporaries`). ``--overwrite`` refuses
+to delete a ``checkpoints`` or ``tb`` that is a symbolic link (it never deletes through one).
+
+On SIGTERM or SIGINT (Ctrl-C) the run stops with one line naming the last checkpoint it
+kept and the ``--resume`` command that continues from it; exit 128 + the signal's number.
 
 Each update prints one line: agent-steps, success and collision rates, Ω cost per episode,
 shield activity and fps (episode statistics over the last 100 finished episodes).
@@ -34,10 +43,13 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import pickle
 import shutil
 import sys
 import time
+import types
+import typing
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,7 +77,8 @@ class Args:
     """total agent-steps of experience (slots × policy steps), rounded up to whole rollouts of
     n_steps × 2·n_scenes agent-steps; the progress bar counts the rounded total"""
     seed: int = 0
-    """seed of the env scenes, the policy initialisation and PPO's sampling"""
+    """seed of the env scenes, the policy initialisation and PPO's sampling, in
+    [0, 2^32 − 1]; a resumed segment is seeded (seed + agent-steps so far) mod 2^32"""
     n_scenes: int = 16
     """parallel scenes; all their agent slots (N each) share one policy"""
     n_agents: int = 2
@@ -149,6 +162,10 @@ OUTPUTS = (
     art.POLICY_FILE, art.NORMALIZER_FILE, "model.zip", "vecnormalize.pkl", "config.json",
     "progress.csv", "learning_curves.png", "tb", "checkpoints",
 )  # fmt: skip
+#: the outputs written by atomic_write (their temporaries: ``.NAME.XXXXXXXX.tmp``)
+ATOMIC_OUTPUTS = tuple(n for n in OUTPUTS if n not in ("tb", "checkpoints"))
+#: outputs that are directories: --overwrite refuses them as symbolic links, even dangling
+LINK_REFUSED = ("tb", "checkpoints")
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -188,8 +205,11 @@ def resume_args(given: Args, flags: set[str]) -> Args:
         raise ValueError(f"--resume {given.resume}: the run has no {cfg_path}")
     try:
         saved = json.loads(cfg_path.read_text())["args"]
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (ValueError, RecursionError, KeyError, TypeError) as exc:  # ValueError: not JSON
         raise art.ArtefactError(cfg_path, f"unreadable ({type(exc).__name__}: {exc})") from None
+    if not isinstance(saved, dict):
+        raise art.ArtefactError(cfg_path, f"'args' must be an object, got {type(saved).__name__}")
+    saved = _checked_saved_args(cfg_path, saved, ckpt)
     values: dict[str, Any] = {}
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
@@ -222,6 +242,82 @@ def resume_args(given: Args, flags: set[str]) -> Args:
     return Args(**values)
 
 
+def _kind_words(kind: Any) -> str:
+    """A field type in the words of an error message."""
+    if kind is type(None):
+        return "null"
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        return " or ".join(_kind_words(k) for k in typing.get_args(kind))
+    if typing.get_origin(kind) is list:
+        return f"a list of {_kind_words(typing.get_args(kind)[0]).removeprefix('an ')}s"
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}[kind]
+
+
+def _as_kind(value: Any, kind: Any) -> tuple[bool, Any]:
+    """``(True, value as kind)`` if the JSON ``value`` is of the field type ``kind`` (an int
+    for a float field becomes a float; a bool is never a number), else ``(False, None)``."""
+    if kind is type(None):
+        return value is None, None
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        for k in typing.get_args(kind):
+            ok, v = _as_kind(value, k)
+            if ok:
+                return True, v
+        return False, None
+    if typing.get_origin(kind) is list:
+        if not isinstance(value, list):
+            return False, None
+        items = [_as_kind(v, typing.get_args(kind)[0]) for v in value]
+        return all(ok for ok, _ in items), [v for _, v in items]
+    if kind is bool or kind is str:
+        return isinstance(value, kind), value
+    if isinstance(value, bool):
+        return False, None
+    if kind is int:
+        return isinstance(value, int), value
+    if kind is float and isinstance(value, (int, float)):
+        try:
+            return True, float(value)
+        except OverflowError:  # a 400-digit integer
+            return True, math.inf
+    return False, None
+
+
+def _checked_saved_args(cfg_path: Path, saved: dict[str, Any], ckpt: Path) -> dict[str, Any]:
+    """The run's saved arguments, each of its field's type (refused otherwise, naming the
+    file and the key) and, as a whole, within :func:`validate`'s ranges."""
+    hints = typing.get_type_hints(Args)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(Args):
+        if f.name not in saved:
+            continue
+        ok, value = _as_kind(saved[f.name], hints[f.name])
+        if not ok:
+            shown = repr(saved[f.name])
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            raise art.ArtefactError(
+                cfg_path, f"args.{f.name} must be {_kind_words(hints[f.name])}, got {shown}"
+            )
+        out[f.name] = value
+    whole = {f.name: out.get(f.name, _default(f)) for f in dataclasses.fields(Args)}
+    whole.update(resume=str(ckpt), overwrite=False)  # validate() skips --out's checks
+    try:
+        validate(Args(**whole))
+    except ValueError as exc:
+        raise art.ArtefactError(cfg_path, f"the run's saved args fail a check: {exc}") from None
+    return out
+
+
+#: numpy's seed range (``PPO(seed=)`` seeds numpy's global generator)
+SEED_LIMIT = 2**32
+
+
+def segment_seed(seed: int, start: int) -> int:
+    """The seed of a run's segment from agent-step ``start``: ``(seed + start) mod 2^32``
+    (the plain sum wherever it is in range), so every resumed segment can be seeded."""
+    return (seed + start) % SEED_LIMIT
+
+
 def validate(args: Args) -> None:
     for name in (
         "timesteps",
@@ -249,7 +345,22 @@ def validate(args: Args) -> None:
         raise ValueError(f"--cost-limit must be finite and >= 0, got {args.cost_limit}")
     if not (math.isfinite(args.lambda_lr) and args.lambda_lr > 0):
         raise ValueError(f"--lambda-lr must be finite and > 0, got {args.lambda_lr}")
-    make_config(**env_options(args))  # the env options: n_agents, scenario, R, rewards
+    for name in ("gamma", "gae_lambda"):
+        if getattr(args, name) > 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be <= 1, got {getattr(args, name)}")
+    if not 0 <= args.seed < SEED_LIMIT:
+        raise ValueError(f"--seed must be in [0, {SEED_LIMIT - 1}] (numpy's seed range), "
+                         f"got {args.seed}")  # fmt: skip
+    config = make_config(**env_options(args))  # the env options: n_agents, scenario, R, rewards
+    arch = list(args.net_arch)
+    if not arch or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in arch):
+        raise ValueError(f"--net-arch must be one or more layer sizes >= 1, got {arch}")
+    from train.policies import ObsLayout
+
+    too_big = art.policy_size_problem(ObsLayout.of(config).size, config.n_dof, arch)
+    if too_big is not None:
+        raise ValueError(f"--net-arch {' '.join(map(str, arch))}: {too_big} (the limits a "
+                         "policy.safetensors is loaded under, train.artefacts)")  # fmt: skip
     out = Path(args.out)
     if args.resume is not None:
         if args.overwrite:
@@ -257,6 +368,15 @@ def validate(args: Args) -> None:
         return
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a directory")
+    if args.overwrite:
+        for name in OUTPUTS:  # --overwrite deletes these: never through a link
+            p = out / name
+            if p.is_symlink() and (name in LINK_REFUSED or p.is_dir()):
+                raise ValueError(
+                    f"--overwrite: {p} is a symbolic link (to {os.readlink(p)}); train.ppo "
+                    "does not delete through links: remove the link (or empty its target) "
+                    "yourself, or choose another --out"
+                )
     held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     if held and not args.overwrite:
         shown = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
@@ -415,16 +535,21 @@ def train(args: Args) -> Path:
     if ckpt is None and args.overwrite:
         for name in OUTPUTS:  # only what an earlier train.ppo wrote
             p = out / name
-            if p.is_dir():
+            if p.is_symlink():  # a link to a file (validate() refused directory links)
+                p.unlink()
+            elif p.is_dir():
                 shutil.rmtree(p)
             elif p.exists():
                 p.unlink()
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    # a killed checkpoint write leaves its temporaries: remove them (only those)
+    art.remove_stale_temporaries(out / "checkpoints", run_files=ATOMIC_OUTPUTS, run_dir=out)
     start = 0 if ckpt is None else ckpt.state["num_timesteps"]
     wall0 = 0.0 if ckpt is None else float(ckpt.state["wall_s"])
+    seed = segment_seed(args.seed, start)
     from train.lagrangian import DualAscent, LagrangianReward
 
-    inner = make_env(args, args.seed + start)
+    inner = make_env(args, seed)
     dual = None
     if args.lagrangian:  # resumed: λ goes on from the run's last logged value
         kept = _kept_rows(out / "progress.csv", start) if ckpt is not None else []
@@ -447,7 +572,7 @@ def train(args: Args) -> Path:
         ent_coef=args.ent_coef,
         policy_kwargs={"net_arch": list(args.net_arch)},
         tensorboard_log=str(out / "tb"),
-        seed=args.seed + start,
+        seed=seed,
         device="cpu",
         verbose=0,
     )
@@ -708,14 +833,40 @@ def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None
     atomic_savefig(fig, out / "learning_curves.png")
 
 
-def main(argv: list[str] | None = None) -> int:
+def kept_line(out: Path, signame: str) -> str:
+    """The one line ``train.ppo`` prints when a signal stops it: the last checkpoint kept
+    (``checkpoints/latest.json``) and the command that resumes from it."""
+    stopped = f"train.ppo: {signame or 'interrupted'}: stopped"
     try:
-        args = parse_args(argv)
-        t0 = time.perf_counter()
-        path = train(args)
-    except ValueError as exc:
-        print(f"train.ppo: {exc}", file=sys.stderr)
-        return 2
+        ckpt = art.latest_checkpoint(out / "checkpoints")
+        state = art.read_checkpoint(ckpt).state
+    except art.ArtefactError:
+        return (f"{stopped} before its first checkpoint: nothing to resume from; start again "
+                f"with --out {out} --overwrite")  # fmt: skip
+    steps = state["num_timesteps"]
+    return (f"{stopped}; kept the last checkpoint {ckpt} (agent-step {steps:,}); continue "
+            f"with: python -m train.ppo --resume {out}")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    from train.cli import Interrupts
+
+    args = None
+    with Interrupts() as stop:  # SIGTERM raised as KeyboardInterrupt, like SIGINT
+        try:
+            args = parse_args(argv)
+            t0 = time.perf_counter()
+            path = train(args)
+        except ValueError as exc:
+            print(f"train.ppo: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            if args is None:  # while parsing: nothing started
+                print(f"train.ppo: {stop.name or 'interrupted'} before the run started",
+                      file=sys.stderr)  # fmt: skip
+            else:
+                print(kept_line(Path(args.out), stop.name), file=sys.stderr)
+            return stop.exit_code()
     print(f"saved {path} after {time.perf_counter() - t0:.0f} s")
     return 0
 
