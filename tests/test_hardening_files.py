@@ -249,6 +249,20 @@ def test_resume_removes_its_own_stale_checkpoint_temporaries_and_nothing_else(ru
     art.read_checkpoint(ck / "step_768")
 
 
+def test_a_live_runs_temporaries_are_never_removed_by_a_second_process(run_copy, capsys):
+    """The clean-up is safe only with one writer per run: train.ppo holds the run's lock."""
+    from train.rundir import RunLock
+
+    ck = run_copy / "checkpoints"
+    live = Path(tempfile.mkdtemp(prefix=".step_768.", suffix=".tmp", dir=ck))
+    with RunLock.for_dir(run_copy, prog="another train.ppo"):
+        assert ppo.main(["--resume", str(run_copy), "--timesteps", "768"]) == 2
+        line = one_line(capsys.readouterr().err)
+        assert "in use" in line and str(run_copy) in line
+    assert live.is_dir()  # the other run's checkpoint in the making is untouched
+    assert not (run_copy / ".colav.lock").exists()
+
+
 def test_a_checkpoint_moved_aside_by_an_interrupted_replace_is_put_back(run_copy):
     ck = run_copy / "checkpoints"
     # killed between save_checkpoint's two os.replace calls: step_512 sits in the .old dir

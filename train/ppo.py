@@ -377,7 +377,9 @@ def validate(args: Args) -> None:
                     "does not delete through links: remove the link (or empty its target) "
                     "yourself, or choose another --out"
                 )
-    held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    from train.rundir import LOCK_NAME  # a lock is no output (train() takes or refuses it)
+
+    held = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME) if out.is_dir() else []
     if held and not args.overwrite:
         shown = ", ".join(held[:5]) + (", ..." if len(held) > 5 else "")
         raise ValueError(
@@ -523,7 +525,18 @@ def _rollout_plan(args: Args, n_slots: int, done: int) -> tuple[int, int]:
 
 
 def train(args: Args) -> Path:
-    """Train, checkpoint and save into ``args.out``; returns the policy path."""
+    """Train, checkpoint and save into ``args.out``; returns the policy path.
+
+    The run holds ``out/.colav.lock`` (:class:`train.rundir.RunLock`) throughout: a second
+    process on the same run is refused, so removing the stale temporaries of an interrupted
+    checkpoint write can never delete a live run's."""
+    from train.rundir import RunLock
+
+    with RunLock.for_dir(args.out, prog="train.ppo"):
+        return _train(args)
+
+
+def _train(args: Args) -> Path:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
