@@ -7,6 +7,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= results
+# how demo and demo-n treat an earlier run in OUT: --overwrite replaces it (make demo
+# RUN=--resume continues an interrupted one, keeping its finished parts)
+RUN ?= --overwrite
 
 .PHONY: install demo demo-n test lint bench clean
 
@@ -20,12 +23,12 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m train.demo --out $(OUT)
+	$(PY) -m train.demo --out $(OUT) $(RUN)
 
 # the N-agent experiment (issue 12): ~8 min more; a target of its own, so that the main job
 # stays within its 20-minute budget on slower machines
 demo-n: $(STAMP)
-	$(PY) -m train.n_agents --out $(OUT)/n_agents
+	$(PY) -m train.n_agents --out $(OUT)/n_agents $(RUN)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

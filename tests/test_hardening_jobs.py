@@ -512,3 +512,111 @@ def test_n_agents_refuses_a_second_process_on_its_out(tmp_path, capsys):
     assert exp.main(["--out", str(out), *N_TINY]) == 2
     assert f"--out {out} is in use by process {os.getppid()}" in one_line(capsys.readouterr().err)
     assert sorted(p.name for p in out.iterdir()) == [".colav.lock"]  # nothing written
+
+
+# ------------------------------------------------------------------ 6, 9. train.demo
+DEMO_TINY = ["--timesteps", "256", "--n-scenes", "2", "--episodes", "2", "--sweep-episodes",
+             "2", "--sweep-scales", "1", "--max-cycles", "20"]  # fmt: skip
+
+
+@pytest.fixture
+def fast_demo(monkeypatch):
+    """train.demo with its trainings run in this process (one after the other), the paper's
+    example stubbed and no step timings: the demo's own logic, in seconds."""
+    pytest.importorskip("stable_baselines3")
+    from train import compare_shields as cs
+    from train import demo, ppo, reproduce_paper
+
+    command = demo.ppo_command
+    tiny = ["--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--no-sb3-zip"]
+
+    def train_here(args, out, names, on_done):
+        for name in names:
+            ppo.train(ppo.parse_args(demo.ppo_command(args, out, name)[2:]))
+            on_done(name, 0.0)
+
+    def paper(argv):
+        out = Path(argv[argv.index("--out") + 1])
+        out.mkdir(parents=True, exist_ok=True)
+        for f in ("summary.json", "fig4_trajectories.png", "fig5_distance.png"):
+            (out / f).write_text("{}")
+        return {"design": {"r": 2.33}, "runs": [], "noise_free": {}}
+
+    monkeypatch.setattr(demo, "ppo_command", lambda *a: [*command(*a), *tiny])
+    monkeypatch.setattr(demo, "train_all", train_here)
+    monkeypatch.setattr(reproduce_paper, "main", paper)
+    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)
+    return demo
+
+
+def test_demo_keeps_its_work_on_a_signal_and_resume_skips_what_is_complete(
+    fast_demo, tmp_path, monkeypatch, capsys
+):
+    from train import compare_shields as cs
+    from train import evaluate as ev
+    from train import ppo, reproduce_paper
+
+    out = tmp_path / "results"
+    (out / "n_agents").mkdir(parents=True)  # make demo-n's: not the demo's, left alone
+    with monkeypatch.context() as m:
+        _interrupt_at(m, ev, "evaluate", signal.SIGTERM, call=3)  # two rows are finished
+        assert fast_demo.main(["--out", str(out), *DEMO_TINY]) == 143
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    total = len(fast_demo.plan(fast_demo.parse_args(DEMO_TINY)))
+    assert line.startswith(f"train.demo: SIGTERM: PARTIAL, 6 of {total} parts in {out}")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is True and list(s["runs"]) == list(fast_demo.PLAN_ROWS)[:2]
+    assert s["missing"][0] == list(fast_demo.PLAN_ROWS)[2] and s["missing"][-1] == "compare_shields"
+    # a fresh demo into it is refused; --resume trains nothing and redoes no finished row
+    assert fast_demo.main(["--out", str(out), *DEMO_TINY]) == 2
+    assert "holds an earlier run's outputs" in one_line(capsys.readouterr().err)
+    trains = _count_calls(monkeypatch, ppo, "train", fail=True)
+    evals = _count_calls(monkeypatch, ev, "evaluate")
+    assert fast_demo.main(["--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err
+    # the trainings and the second row are kept; the first row is evaluated again, as the
+    # figures (not drawn yet) need its episodes
+    assert err.count("--resume: keeping") == 3 + 1 and trains["n"] == 0
+    assert "evaluating 'PPO trained shielded, shield on' again: the figures need" in err
+    assert evals["n"] == 10 - 1 + 3  # nine rows and the three sweep points
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is False and s["missing"] == [] and len(s["runs"]) == 10
+    assert {"shielded", "unshielded", "runs", "error_sweep", "paper"} <= set(s)
+    assert json.loads((out / "compare_shields.json").read_text())["partial"] is False
+    assert (out / "n_agents").is_dir() and (out / "summary.md").is_file()
+    # resuming a complete demo does nothing again but write its summary
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: pytest.fail("evaluated again"))
+    monkeypatch.setattr(cs.Comparison, "run", lambda self: pytest.fail("compared again"))
+    monkeypatch.setattr(reproduce_paper, "main", lambda argv: pytest.fail("paper again"))
+    assert fast_demo.main(["--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert (
+        err.count("--resume: keeping") == len(fast_demo.plan(fast_demo.parse_args(DEMO_TINY))) - 2
+    )
+    assert json.loads((out / "summary.json").read_text())["partial"] is False
+
+
+def test_demo_stops_its_training_processes_on_a_signal(monkeypatch, tmp_path):
+    from train import demo
+
+    monkeypatch.setattr(demo, "ppo_command",
+                        lambda args, out, name: ["-c", "import time; time.sleep(120)"])  # fmt: skip
+    started = []
+    real_popen = subprocess.Popen
+
+    def popen(cmd, *a, **k):
+        proc = real_popen(cmd, *a, **k)
+        started.append(proc)
+        if len(started) == 3:  # all three running: the signal comes
+            os.kill(os.getpid(), signal.SIGTERM)
+        return proc
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    from train.cli import Interrupts
+
+    with Interrupts(), pytest.raises(KeyboardInterrupt):
+        demo.train_all(demo.parse_args([]), tmp_path, list(demo.TRAININGS), lambda *a: None)
+    assert len(started) == 3 and all(p.poll() is not None for p in started)
+    assert {p.returncode for p in started} == {-signal.SIGTERM}

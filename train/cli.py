@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import dataclasses
 import inspect
 import signal
 import sys
 import textwrap
+import threading
 import types
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "parse_into", "given_fields", "Interrupts"]
+__all__ = ["field_docs", "dataclass_parser", "parse_into", "given_fields", "Interrupts",
+           "deferred_signals"]  # fmt: skip
 
 T = TypeVar("T")
 
@@ -179,3 +182,24 @@ class Interrupts:
         """128 + the signal's number (130 for SIGINT, 143 for SIGTERM); 130 if none was
         recorded (a ``KeyboardInterrupt`` raised otherwise)."""
         return 128 + (self.signum if self.signum is not None else signal.SIGINT)
+
+
+@contextlib.contextmanager
+def deferred_signals(signals: Sequence[int] = Interrupts.SIGNALS) -> Iterator[None]:
+    """Hold ``signals`` (SIGINT, SIGTERM) while the block runs and deliver them, to the
+    handlers in place before, when it ends: for a step that must not be cut in two, such as
+    starting a child process and recording it (so that a signal never leaves it unknown
+    and running). Outside the main thread it does nothing (handlers belong to that thread).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in signals}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for signum in dict.fromkeys(held):
+            signal.raise_signal(signum)

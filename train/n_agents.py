@@ -82,7 +82,6 @@ from typing import Any
 
 from colav_env.atomic import atomic_write_text
 from colav_env.config import RewardConfig, make_config
-from train import artefacts as art
 from train import evaluate as ev
 from train import ppo
 from train.cli import Interrupts, dataclass_parser, given_fields, parse_into
@@ -94,6 +93,7 @@ from train.rundir import (
     remove_outputs,
     resumed_args,
 )
+from train.rundir import training_problem as run_training_problem
 
 __all__ = ["Args", "TUNING", "run", "table", "main", "Experiment", "OUTPUTS", "plan"]
 
@@ -102,8 +102,6 @@ PROG = "train.n_agents"
 OUTPUTS = ("summary.json", "summary.md", "episodes", "ppo_shielded", "ppo_unshielded")
 #: what may differ from the recorded run on --resume (nothing that changes a result)
 RESUME_MAY_CHANGE = ("out", "resume", "overwrite", "progress", "n_scenes_eval")
-#: train.ppo arguments that do not tell two trainings apart (a kept training may differ)
-_TRAINING_SAME_DESPITE = ("out", "overwrite", "resume", "progress_bar", "sb3_zip", "threads")
 
 #: the trial runs behind the default hyperparameters (N = 4 circle, R = 7 m, crosstalk 0.1,
 #: K = 3, shielded, seed 0): what differed from the defaults, the agent-steps, the wall time
@@ -290,36 +288,10 @@ def _note(msg: str) -> None:
     print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
 
 
-def _same(saved: Any, want: Any) -> bool:
-    return (list(saved) if isinstance(saved, list | tuple) else saved) == (
-        list(want) if isinstance(want, list | tuple) else want
-    )
-
-
 def training_problem(a: Args, args: ppo.Args) -> str | None:
     """Why the training run in ``args.out`` is not a complete training with these settings
-    (``None``: it is, and may be kept)."""
-    d = Path(args.out)
-    cfg_path = d / "config.json"
-    if not cfg_path.is_file():
-        return "it has no config.json"
-    try:
-        cfg = json.loads(cfg_path.read_text())
-        run_info, saved = cfg["run"], cfg["args"]
-        int(run_info["timesteps_trained"])
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-        return f"{cfg_path} records no finished training"
-    want = dataclasses.asdict(args)
-    for k, v in want.items():
-        if k not in _TRAINING_SAME_DESPITE and not _same(saved.get(k), v):
-            return f"it was trained with {k} = {saved.get(k)!r}, this run needs {v!r}"
-    if not (art.is_policy_dir(d) and (d / art.NORMALIZER_FILE).is_file()):
-        return f"it has no final {art.POLICY_FILE} and {art.NORMALIZER_FILE}"
-    try:
-        ev.load_policy(str(d), make_config(**env_options(a, a.train_n, a.max_cycles)), 0)
-    except ValueError as exc:
-        return f"its policy does not load ({exc})"
-    return None
+    (``None``: it is, and may be kept; :func:`train.rundir.training_problem`)."""
+    return run_training_problem(args, make_config(**env_options(a, a.train_n, a.max_cycles)))
 
 
 class Experiment:

@@ -46,6 +46,7 @@ __all__ = [
     "remove_outputs",
     "resumed_args",
     "read_record",
+    "training_problem",
     "PartialRecord",
 ]
 
@@ -336,6 +337,49 @@ def read_record(path: Path) -> dict[str, Any]:
     if not isinstance(rec, dict):
         raise ValueError(f"{path}: not a JSON object")
     return rec
+
+
+def _same(saved: Any, want: Any) -> bool:
+    def norm(v: Any) -> Any:
+        return list(v) if isinstance(v, list | tuple) else v
+
+    return norm(saved) == norm(want)
+
+
+#: ``train.ppo`` arguments that do not tell two trainings apart (a kept training may differ)
+TRAINING_SAME_DESPITE = ("out", "overwrite", "resume", "progress_bar", "sb3_zip", "threads")
+
+
+def training_problem(args: Any, env_config: Any) -> str | None:
+    """Why the ``train.ppo`` run in ``args.out`` is not a finished training with the
+    arguments ``args`` (a :class:`train.ppo.Args`), ``None`` if it is and may be kept: its
+    ``config.json`` records the run's end (written last), its settings are ``args`` (but
+    :data:`TRAINING_SAME_DESPITE`) and its final policy loads for ``env_config``."""
+    from train import artefacts as art
+    from train import evaluate as ev
+
+    d = Path(args.out)
+    cfg_path = d / "config.json"
+    if not cfg_path.is_file():
+        return "it has no config.json"
+    try:
+        cfg = json.loads(cfg_path.read_text())
+        run_info, saved = cfg["run"], cfg["args"]
+        int(run_info["timesteps_trained"])
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return f"{cfg_path} records no finished training"
+    if not isinstance(saved, dict):
+        return f"{cfg_path} records no arguments"
+    for k, v in dataclasses.asdict(args).items():
+        if k not in TRAINING_SAME_DESPITE and not _same(saved.get(k), v):
+            return f"it was trained with {k} = {saved.get(k)!r}, this run needs {v!r}"
+    if not (art.is_policy_dir(d) and (d / art.NORMALIZER_FILE).is_file()):
+        return f"it has no final {art.POLICY_FILE} and {art.NORMALIZER_FILE}"
+    try:
+        ev.load_policy(str(d), env_config, 0)
+    except ValueError as exc:
+        return f"its policy does not load ({exc})"
+    return None
 
 
 # ---------------------------------------------------------------------- partial records
