@@ -620,3 +620,30 @@ def test_demo_stops_its_training_processes_on_a_signal(monkeypatch, tmp_path):
         demo.train_all(demo.parse_args([]), tmp_path, list(demo.TRAININGS), lambda *a: None)
     assert len(started) == 3 and all(p.poll() is not None for p in started)
     assert {p.returncode for p in started} == {-signal.SIGTERM}
+
+
+def test_sigterm_to_a_real_compare_shields_process(tmp_path):
+    """The same from outside: a scheduler's SIGTERM to a running comparison."""
+    import time
+
+    out = tmp_path / "c.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "train.compare_shields", "--episodes", "2", "--max-cycles", "20",
+         "--json", str(out)],
+        cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    rows = 0
+    deadline = time.monotonic() + 300
+    while rows < 1:  # until the first row is on disk
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.2)
+        try:
+            rows = len(json.loads(out.read_text())["rows"])
+        except (OSError, ValueError):
+            rows = 0
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert one_line(err).startswith("train.compare_shields: SIGTERM: PARTIAL, ")
+    data = json.loads(out.read_text())
+    assert data["partial"] is True and len(data["rows"]) >= 1 and data["missing"]
