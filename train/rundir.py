@@ -3,7 +3,8 @@
 (:func:`check_out`, :func:`remove_outputs`, :func:`resumed_args`) and a results record that
 says what is still missing while the run is under way (:class:`PartialRecord`).
 
-The rules, the same for ``train.ppo``, ``train.n_agents`` and ``train.demo``:
+The rules of ``train.n_agents`` and ``train.demo`` (``train.ppo``'s, which it checks itself:
+there any file but the lock counts as an earlier run's):
 
 - a fresh run refuses an ``--out`` that holds an earlier run's outputs, unless
   ``--overwrite``, which first deletes those outputs (and only those: a symlink among them
