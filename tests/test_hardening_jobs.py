@@ -159,6 +159,9 @@ def test_a_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path, c
     err = capsys.readouterr().err
     assert f"took over the stale lock {out / rundir.LOCK_NAME} (its process {pid} is gone)" in err
     assert sorted(p.name for p in out.iterdir()) == []  # nothing left beside it
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="--out .*file/sub: .*file is a file, not a directory"):
+        rundir.RunLock.for_dir(tmp_path / "file" / "sub", prog="test").acquire()
 
 
 def test_the_out_rules_refuse_a_used_out_and_overwrite_removes_only_the_outputs(tmp_path):
@@ -505,6 +508,13 @@ def test_n_agents_overwrite_replaces_the_whole_earlier_run(n_copy, capsys):
 
 def test_n_agents_refuses_a_second_process_on_its_out(tmp_path, capsys):
     from train import n_agents as exp
+
+    assert exp.main(["--out", str(tmp_path / "none"), "--resume"]) == 2  # nothing to resume
+    assert "nothing to resume there" in one_line(capsys.readouterr().err)
+    assert not (tmp_path / "none").exists()  # and no empty --out left behind
+    (tmp_path / "f").write_text("")
+    assert exp.main(["--out", str(tmp_path / "f"), *N_TINY]) == 2
+    assert "is a file, not a directory" in one_line(capsys.readouterr().err)
 
     out = tmp_path / "n"
     out.mkdir()

@@ -128,8 +128,14 @@ class RunLock:
         """Take the lock, or raise ``ValueError`` if another live process holds it."""
         if self._mine is not None:
             raise RuntimeError(f"{self.path} is already held by this RunLock")
-        self._made_dir = not self.path.parent.exists()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        parent = self.path.parent
+        for d in (parent, *parent.parents):
+            if d.exists():
+                if not d.is_dir():
+                    raise ValueError(f"{self.what}: {d} is a file, not a directory")
+                break
+        self._made_dir = not parent.exists()
+        parent.mkdir(parents=True, exist_ok=True)
         mine = self._content()
         for _ in range(10):
             try:
@@ -330,7 +336,8 @@ def resumed_args(
 def read_record(path: Path) -> dict[str, Any]:
     """A run's JSON record (its ``summary.json``), or a ``ValueError`` naming the file."""
     if not path.is_file():
-        raise ValueError(f"--resume: no {path}: nothing to resume (start with --overwrite)")
+        raise ValueError(f"--resume: no {path}: nothing to resume there (start a run without "
+                         "--resume; --overwrite replaces an earlier one)")  # fmt: skip
     try:
         rec = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
