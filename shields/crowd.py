@@ -336,9 +336,12 @@ def crowd_control(b, i, x, det, uo, v, par, u, sv):
                 sv[b, i, o + k] = uo[b, i, k]
         if near:
             chosen = -1
+            slow = (1.0 - kg * h) * vs <= h * mu  # braking would stop it within this hold
             for c in range(2 * K + 3):
                 if c == 2 * K + 1 and vs == 0.0 and en == 0.0:
                     continue  # at rest with nothing to recede from in one direction
+                if c == 2 * K + 2 and vs > 0.0 and slow:
+                    continue  # brake to rest instead: from rest every candidate is straight
                 cs, sn = _rotation(c, K, par[i, P_STEP])
                 if _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
                     chosen = c
@@ -373,9 +376,12 @@ def crowd_control(b, i, x, det, uo, v, par, u, sv):
 #: defaults of the candidate set: u^o rotated right, then left, in steps of π/8 all round
 DEFAULT_ROTATION_STEP = math.pi / 8
 DEFAULT_ROTATIONS = 8
-#: the roundabout bias: up to π/4 to the right, growing over 2 m outside the clear radius
-DEFAULT_BIAS = math.pi / 4
-DEFAULT_BIAS_RANGE = 2.0
+#: the roundabout bias: up to π/2 to the right, growing over 4 m outside the clear radius
+#: (chosen on the circle at N = 16 under the paper's sensing from bias {0, π/4, 1, 1.2, π/2}
+#: × band {2, 4} m — success 0, 9, 19, 20, 20 of 20 at 2 m, the band of 4 m fastest;
+#: ``docs/crowds.md``, liveness)
+DEFAULT_BIAS = math.pi / 2
+DEFAULT_BIAS_RANGE = 4.0
 #: the default r_g is this times the pair-live radius (:attr:`CrowdDesign.pair_live_radius`):
 #: slack so that a measurement at the boundary does not hold a stopped pair
 LIVE_MARGIN = 1.05
