@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -21,7 +22,7 @@ from gymnasium import spaces
 from colav_env import paper
 from colav_env.config import EnvConfig, make_config
 from colav_env.core import BatchedCore
-from colav_env.env import validate_actions
+from colav_env.env import TRAIL_STEPS, validate_actions
 from colav_env.paper import goal_seeking_action
 from shields.conditions import InfeasibleDesignError
 from shields.shield import design_for, hypothesis_problems, install
@@ -208,7 +209,8 @@ class ColavSingleEnv(gymnasium.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (self.config.n_dof,), dtype=np.float32)
         self._done = True  # step() needs a reset() first
-        self._trail: list[np.ndarray] = []
+        #: positions for rendering: kept only with a render_mode, the last TRAIL_STEPS steps
+        self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_STEPS)
         self._collided = False
 
     def _install_shield(self, design: Any, strict: bool):
@@ -248,7 +250,9 @@ class ColavSingleEnv(gymnasium.Env):
             self.core.seed([seed])
         self.core.reset_scenes([0], options)
         self._done = False
-        self._trail = [self.core.q[0].copy()]
+        self._trail.clear()
+        if self.render_mode is not None:
+            self._trail.append(self.core.q[0].copy())
         self._collided = False
         return self._learner_obs(self.core.observations()), self._info(self.core.reset_info())
 
@@ -268,7 +272,8 @@ class ColavSingleEnv(gymnasium.Env):
         except ValueError as exc:
             raise ValueError(f"partner_policy returned a bad action: {exc}") from exc
         out = self.core.step(a)
-        self._trail.append(self.core.q[0].copy())
+        if self.render_mode is not None:
+            self._trail.append(self.core.q[0].copy())
         self._collided = bool(out.info["collision"][0, self.learner])
         terminated = bool(out.terminated[0])
         truncated = bool(out.truncated[0])
@@ -292,7 +297,7 @@ class ColavSingleEnv(gymnasium.Env):
             return None
         from colav_env.render import render_rgb, scene_of
 
-        trail = self._trail if self._trail else [self.core.q[0]]
+        trail = list(self._trail) if self._trail else [self.core.q[0]]
         regions = (self.design.r, np.array(self.design.r_bar))
         return render_rgb(scene_of(self.core, 0, trail=trail, regions=regions,
                                    collided=self._collided))  # fmt: skip

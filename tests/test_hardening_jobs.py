@@ -69,6 +69,22 @@ def test_the_render_trail_is_bounded_and_still_drawn():
     assert len(env.unwrapped._trail) == 1
 
 
+@pytest.mark.parametrize("render_mode", [None, "rgb_array"])
+def test_the_single_agent_envs_trail_is_kept_only_when_rendering_and_bounded(render_mode):
+    from shields import ColavSingleEnv
+
+    env = ColavSingleEnv(render_mode=render_mode, max_cycles=10 * TRAIL_STEPS)
+    env.reset(seed=0)
+    for _ in range(TRAIL_STEPS + 50):
+        _, _, term, trunc, _ = env.step(np.zeros(2, np.float32))
+        if term or trunc:
+            env.reset()
+    want = 0 if render_mode is None else TRAIL_STEPS
+    assert len(env._trail) == want
+    if render_mode:
+        assert env.render().dtype == np.uint8
+
+
 # ------------------------------------------------------------------ 13. a Ray start timeout
 #: what Ray 2.60 raises when its node does not come up in time (ray/_private/node.py,
 #: services.py): a bare Exception, a TimeoutError, a RuntimeError
