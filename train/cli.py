@@ -17,9 +17,22 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 __all__ = ["field_docs", "dataclass_parser", "parse_into", "given_fields", "Interrupts",
-           "deferred_signals"]  # fmt: skip
+           "deferred_signals", "RULES", "check_rule"]  # fmt: skip
 
 T = TypeVar("T")
+
+#: the safety layers a shielded ``train`` CLI runs (``--rule``): ``law``, the paper's eqs.
+#: (2)-(5) (:class:`shields.AvoidanceShield`), and ``crowd``, the crowd rule for any N
+#: (:class:`shields.CrowdShield`, ``docs/crowds.md``); the names of ``shields.vec_env.RULES``,
+#: spelled here so that parsing a command line does not import stable-baselines3
+RULES = ("law", "crowd")
+
+
+def check_rule(rule: Any, *, flag: str = "--rule") -> None:
+    """Refuse a ``--rule`` value that is not one of :data:`RULES` (a ``ValueError`` naming the
+    flag and the value)."""
+    if not (isinstance(rule, str) and rule in RULES):
+        raise ValueError(f"{flag} must be one of {', '.join(RULES)}, got {rule!r}")
 
 
 def field_docs(cls: type) -> dict[str, str]:

@@ -5,6 +5,18 @@ Read top to bottom: the arguments, the env, the model, the callbacks, the run.
     python -m train.ppo --shield --timesteps 300000 --out runs/shielded
     python -m train.ppo --no-shield --out runs/unshielded
     python -m train.ppo --resume runs/shielded --timesteps 400000
+    python -m train.ppo --n-agents 4 --scenario circle --R 7 --shield --rule crowd \
+        --obs-neighbours 3 --out runs/crowd
+
+``--rule`` picks the shield: ``law`` (the default), the paper's eqs. (2)–(5) with the design
+``design_for`` solves (``--crosstalk`` for its N-agent share), or ``crowd``, the crowd rule
+of ``docs/crowds.md`` (``shields.make_vec_env(rule="crowd")``, its design
+``shields.crowd_design``; ``--crosstalk`` is the law's and is refused with it). The rule and
+its design (``Design.to_dict()`` or ``CrowdDesign.to_dict()``) go to ``config.json``; the
+``cost`` and Ω columns count steps within the rule's guaranteed radius (r, or r_g for the
+crowd rule). A crowd run reports no ``avoidance`` (NaN in ``progress.csv``) and adds the
+fraction of agent-substeps spent braking (``braking``). Resuming a crowd run re-solves its
+design and refuses to continue if it differs from the one ``config.json`` recorded.
 
 ``DIR/`` receives the policy as ``policy.safetensors`` and its observation statistics as
 ``vecnormalize.json`` (pickle-free: :mod:`train.artefacts`; what :mod:`train.evaluate`
@@ -60,7 +72,7 @@ import numpy as np
 from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json
 from colav_env.config import make_config
 from train import artefacts as art
-from train.cli import dataclass_parser, given_fields, parse_into
+from train.cli import check_rule, dataclass_parser, given_fields, parse_into
 
 __all__ = ["Args", "train", "main", "parse_args", "atomic_write_json"]
 
@@ -91,7 +103,11 @@ class Args:
     more for a feasible design with the paper's sensing)"""
     crosstalk: float = 0.0
     """the crosstalk share rho the shield's design must tolerate (shields.design(crosstalk=),
-    docs/n_agents.md); 0: the default minimax design"""
+    docs/n_agents.md); 0: the default minimax design. The law's only: refused with --rule
+    crowd"""
+    rule: str = "law"
+    """the shield's rule (with --shield): law (the paper's eqs. 2-5) or crowd (the crowd rule
+    for any N, docs/crowds.md; its design shields.crowd_design)"""
     obs_neighbours: int | None = None
     """K, the nearest detected neighbours an observation shows (None: 1 for two agents, 4
     otherwise); a policy runs at another N only with the same K"""
@@ -204,7 +220,8 @@ def resume_args(given: Args, flags: set[str]) -> Args:
     if not cfg_path.is_file():
         raise ValueError(f"--resume {given.resume}: the run has no {cfg_path}")
     try:
-        saved = json.loads(cfg_path.read_text())["args"]
+        record = json.loads(cfg_path.read_text())
+        saved = record["args"]
     except (ValueError, RecursionError, KeyError, TypeError) as exc:  # ValueError: not JSON
         raise art.ArtefactError(cfg_path, f"unreadable ({type(exc).__name__}: {exc})") from None
     if not isinstance(saved, dict):
@@ -239,7 +256,38 @@ def resume_args(given: Args, flags: set[str]) -> Args:
             )
         values[f.name] = theirs
     values["resume"] = str(ckpt)
-    return Args(**values)
+    args = Args(**values)
+    if args.shield and args.rule == "crowd":
+        _check_saved_crowd_design(cfg_path, record.get("design"), args)
+    return args
+
+
+def _check_saved_crowd_design(cfg_path: Path, record: Any, args: Args) -> None:
+    """Refuse to resume a crowd-rule run whose recorded design (``config.json``'s ``design``)
+    is no :class:`shields.CrowdDesign` record, or differs from the one this code solves for
+    the run's env (the resumed segment would train behind another rule)."""
+    from shields import crowd_design
+    from shields.crowd import CrowdDesign
+
+    if not isinstance(record, dict):
+        raise art.ArtefactError(
+            cfg_path, f"'design' must be the crowd rule's design record, got {record!r:.60}"
+        )
+    try:
+        saved = CrowdDesign.from_dict(record)
+    except (TypeError, ValueError) as exc:
+        raise art.ArtefactError(cfg_path, f"'design' is no crowd design: {exc}") from None
+    fresh = crowd_design(make_config(**env_options(args)))
+    if saved != fresh:
+        mine, theirs = fresh.to_dict(), saved.to_dict()
+        diff = [k for k in mine if mine[k] != theirs[k]]
+        raise art.ArtefactError(
+            cfg_path,
+            f"the run trained behind a crowd design that differs from the one this code "
+            f"solves for its env (in {', '.join(diff)}; e.g. {diff[0]} = {theirs[diff[0]]!r:.60} "
+            f"recorded, {mine[diff[0]]!r:.60} now): resume with the code that started the run, "
+            "or start a new run",
+        )
 
 
 def _kind_words(kind: Any) -> str:
@@ -339,6 +387,12 @@ def validate(args: Args) -> None:
         raise ValueError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if not (math.isfinite(args.crosstalk) and args.crosstalk >= 0):
         raise ValueError(f"--crosstalk must be finite and >= 0, got {args.crosstalk}")
+    check_rule(args.rule)
+    if args.rule == "crowd" and not args.shield:
+        raise ValueError("--rule crowd picks the shield's rule: give --shield too")
+    if args.rule == "crowd" and args.crosstalk:
+        raise ValueError(f"--crosstalk {args.crosstalk:g} is the law's design option; the crowd "
+                         "rule has none: drop it with --rule crowd")  # fmt: skip
     if args.lagrangian and args.shield:
         raise ValueError("--lagrangian is the baseline with no filter: give --no-shield too")
     if not (math.isfinite(args.cost_limit) and args.cost_limit >= 0):
@@ -392,7 +446,7 @@ def validate(args: Args) -> None:
 #: implied, so a resumed run whose config.json lacks one gets the default
 ADDED_FIELDS = ("n_agents", "scenario", "R", "reward_progress", "reward_success",
                 "reward_collision", "reward_effort", "reward_time", "time_limit", "crosstalk",
-                "obs_neighbours", "lagrangian", "cost_limit", "lambda_lr")  # fmt: skip
+                "obs_neighbours", "lagrangian", "cost_limit", "lambda_lr", "rule")  # fmt: skip
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -441,6 +495,11 @@ def make_env(args: Args, seed: int):
         from colav_env import make_vec_env
 
         venv = make_vec_env(args.n_scenes, seed=seed, **env_options(args))
+    elif args.rule == "crowd":
+        from shields import make_vec_env
+
+        config = make_config(**env_options(args))
+        venv = make_vec_env(args.n_scenes, rule="crowd", seed=seed, config=config)
     else:
         from shields import design_for, make_vec_env
 
@@ -450,6 +509,19 @@ def make_env(args: Args, seed: int):
     return VecMonitor(venv, info_keywords=("success", "collision"))
 
 
+def design_record(core) -> dict[str, Any] | None:
+    """The JSON record of the design a core's shield runs: the law's
+    :class:`shields.Design` or the crowd rule's :class:`shields.CrowdDesign`
+    (``to_dict()``); ``None`` unshielded."""
+    from shields import CrowdDesign, design_of
+
+    owner = core.controller.owner
+    if isinstance(owner, CrowdDesign):
+        return owner.to_dict()
+    design = design_of(core)
+    return None if design is None else design.to_dict()
+
+
 #: per-episode statistics gathered from the step infos: name -> how a step contributes
 EPISODE_STATS = ("return", "length", "success", "collision", "violation", "cost",
                  "shield_active", "avoidance")  # fmt: skip
@@ -457,6 +529,11 @@ EPISODE_STATS = ("return", "length", "success", "collision", "violation", "cost"
 COLUMNS = ("timesteps", "wall_s", "updates", "episodes", "ep_return", "ep_length",
            "success_rate", "collision_rate", "violation_rate", "cost", "shield_active",
            "avoidance", "fps", "lambda", "episode_cost")  # fmt: skip
+#: progress.csv columns after :data:`COLUMNS`, written only by the runs that report them
+EXTRA_COLUMNS = ("braking",)
+#: the step infos whose per-episode means :class:`EpisodeStats` gathers, per shield rule
+#: (the crowd rule has no avoidance term; it reports the fraction of substeps braking)
+INFO_MEANS = {"law": ("shield_active", "avoidance"), "crowd": ("shield_active", "braking")}
 WINDOW = 100
 
 
@@ -467,21 +544,31 @@ class EpisodeStats:
     layout; they end together), and an episode is a scene's. Per episode: ``return`` (the
     mean of its agents'), ``length`` (policy steps), ``success`` (the final info: every agent
     at its goal), ``collision`` (the final info of any agent), ``violation`` (1 if Ω was
-    entered: any step with cost), ``cost`` (steps with some agent inside Ω),
-    ``shield_active`` and ``avoidance`` (means over the steps and agents).
+    entered: any step with cost), ``cost`` (steps with some agent inside Ω), and the means
+    over the steps and agents of the ``info_means`` infos (``shield_active`` and
+    ``avoidance`` by default; an info a step lacks counts 0). :meth:`means` gives NaN for a
+    statistic of :data:`EPISODE_STATS` not gathered.
 
     :param n_slots: the VecEnv's slots
     :param window: finished episodes kept for :meth:`means`
     :param n_agents: agents per scene (1: each slot its own episode)
+    :param info_means: the infos averaged per episode (:data:`INFO_MEANS`)
     """
 
-    def __init__(self, n_slots: int, window: int = WINDOW, *, n_agents: int = 1) -> None:
+    def __init__(
+        self,
+        n_slots: int,
+        window: int = WINDOW,
+        *,
+        n_agents: int = 1,
+        info_means: tuple[str, ...] = INFO_MEANS["law"],
+    ) -> None:
         if n_agents < 1 or n_slots % n_agents:
             raise ValueError(f"{n_slots} slots are not scenes of {n_agents} agents")
         self.n_agents = n_agents
+        self.info_means = tuple(info_means)
         B = n_slots // n_agents
-        self.sums = {k: np.zeros(B) for k in ("return", "cost", "shield_active",
-                                              "avoidance", "length")}  # fmt: skip
+        self.sums = {k: np.zeros(B) for k in ("return", "cost", *self.info_means, "length")}
         self.recent: deque[dict[str, float]] = deque(maxlen=window)
         self.finished = 0
 
@@ -494,7 +581,7 @@ class EpisodeStats:
         s["return"] += np.asarray(rewards, dtype=float).reshape(-1, N).mean(axis=1)
         s["length"] += 1
         s["cost"] += per_scene("cost").max(axis=1)
-        for k in ("shield_active", "avoidance"):
+        for k in self.info_means:
             s[k] += per_scene(k).mean(axis=1)
         for b in np.flatnonzero(np.asarray(dones).reshape(-1, N).any(axis=1)):
             agents, n = infos[N * b : N * b + N], s["length"][b]
@@ -503,18 +590,20 @@ class EpisodeStats:
                 "success": float(agents[0].get("success", 0.0)),
                 "collision": float(max(i.get("collision", 0.0) for i in agents)),
                 "violation": float(s["cost"][b] > 0), "cost": s["cost"][b],
-                "shield_active": s["shield_active"][b] / n,
-                "avoidance": s["avoidance"][b] / n,
+                **{k: s[k][b] / n for k in self.info_means},
             })  # fmt: skip
             for v in s.values():
                 v[b] = 0.0
             self.finished += 1
 
     def means(self) -> dict[str, float]:
-        """Means over the last ``window`` finished episodes (NaN before the first)."""
+        """Means over the last ``window`` finished episodes (NaN before the first, and for a
+        statistic not gathered): :data:`EPISODE_STATS`, then the other ``info_means``."""
+        keys = EPISODE_STATS + tuple(k for k in self.info_means if k not in EPISODE_STATS)
         if not self.recent:
-            return {k: math.nan for k in EPISODE_STATS}
-        return {k: float(np.mean([e[k] for e in self.recent])) for k in EPISODE_STATS}
+            return {k: math.nan for k in keys}
+        return {k: float(np.mean([e[k] for e in self.recent])) if k in self.recent[0]
+                else math.nan for k in keys}  # fmt: skip
 
 
 def _rollout_plan(args: Args, n_slots: int, done: int) -> tuple[int, int]:
@@ -593,15 +682,13 @@ def _train(args: Args) -> Path:
     if ckpt is not None:
         _restore(model, venv, ckpt)
         rows = _kept_rows(out / "progress.csv", start)
-    from shields import design_of
-
-    design = design_of(venv.get_attr("core")[0])
     atomic_write_json(
         out / "config.json",
         {
             "args": dataclasses.asdict(args),
             "env": venv.get_attr("config")[0],
-            "design": None if design is None else design.to_dict(),
+            "rule": args.rule if args.shield else None,
+            "design": design_record(venv.get_attr("core")[0]),
             "ppo": {
                 k: _json_default(v) if not isinstance(v, (int, float, str, type(None))) else v
                 for k, v in _ppo_params(model).items()
@@ -612,6 +699,8 @@ def _train(args: Args) -> Path:
     )
     per_rollout, total = _rollout_plan(args, venv.num_envs, start)
     title = f"PPO {'shielded' if args.shield else 'unshielded'}"
+    title += " (crowd rule)" if args.shield and args.rule == "crowd" else ""
+    info_means = INFO_MEANS[args.rule if args.shield else "law"]
     title += ", Lagrangian" if args.lagrangian else ""
     print(
         f"train.ppo: {total - start:,} agent-steps ({math.ceil((total - start) / per_rollout)} "
@@ -625,7 +714,8 @@ def _train(args: Args) -> Path:
         TensorBoard scalars, the progress bar and the checkpoints."""
 
         def _on_training_start(self) -> None:
-            self.stats = EpisodeStats(venv.num_envs, n_agents=args.n_agents)
+            self.stats = EpisodeStats(venv.num_envs, n_agents=args.n_agents,
+                                      info_means=info_means)  # fmt: skip
             self.ep0 = rows[-1]["episodes"] if rows else 0.0  # resumed: count on
             self.t0 = time.perf_counter()
             self.t_rollout = self.t0
@@ -680,13 +770,17 @@ def _train(args: Args) -> Path:
                 "avoidance": m["avoidance"],
                 "fps": fps,
             }
+            for k in EXTRA_COLUMNS:  # the rule's own statistics (the crowd rule: braking)
+                if k in info_means:
+                    row[k] = m[k]
             if dual is not None:  # updated by DualAscent just before this callback
                 row["lambda"] = dual.wrapper.lam
                 ec = dual.wrapper.last_episode_cost
                 row["episode_cost"] = math.nan if ec is None else ec
             rows.append(row)
             for k in ("success_rate", "collision_rate", "violation_rate", "cost",
-                      "shield_active", "avoidance", "ep_length", "ep_return"):  # fmt: skip
+                      "shield_active", "avoidance", "ep_length", "ep_return",
+                      *(c for c in EXTRA_COLUMNS if c in row)):  # fmt: skip
                 if math.isfinite(row[k]):
                     self.logger.record(f"colav/{k}", row[k])
             self.logger.record("colav/fps", fps)
@@ -817,8 +911,10 @@ def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None
     if not rows:
         return
 
+    fields = list(COLUMNS) + [k for k in EXTRA_COLUMNS if any(k in r for r in rows)]
+
     def write(fh) -> None:
-        w = csv.DictWriter(fh, fieldnames=list(COLUMNS), restval="nan", extrasaction="ignore")
+        w = csv.DictWriter(fh, fieldnames=fields, restval="nan", extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
 
@@ -836,6 +932,7 @@ def write_curves(out: Path, rows: list[dict[str, float]], *, title: str) -> None
     axes[0].set(xlabel="agent-steps", ylabel="mean episode return", title=title)
     rates = (("success_rate", "success"), ("collision_rate", "collision"),
              ("violation_rate", "Ω violation"), ("shield_active", "shield active"))  # fmt: skip
+    rates += tuple((k, k) for k in EXTRA_COLUMNS if k in fields)  # the crowd rule: braking
     for k, label in rates:
         axes[1].plot(t, col(k), label=label, marker="." if len(t) < 20 else None)
     axes[1].set(xlabel="agent-steps", ylabel=f"rate (last {WINDOW} episodes)", ylim=(-0.02, 1.02))
