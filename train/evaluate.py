@@ -23,6 +23,16 @@ its interval) and reports collisions, Ω violations and successes separately for
 (``certified``) and for the rest (``uncertified``); only the certified ones carry the
 theorem's claim. For two agents the certificate always holds, so a shielded run inside the
 hypotheses is certified wherever the bounds held.
+
+The crowd rule (``--rule crowd``; ``docs/crowds.md``, :class:`shields.CrowdShield`) is the other
+shield: its design is :func:`shields.crowd_design` for the env, its guaranteed radius r_g is
+the radius "violations" count (shielded or not, so the rows compare), and an episode is fully
+certified when the rule's hypotheses hold for the env and design (every agent runs it, the
+design covers the env's hold, μ_i, k_i, R_i, Δ_i and r*), its own ``certified`` info was 1
+at every step and no measurement exceeded its bound. ``--crosstalk`` is the law's only.
+
+    python -m train.evaluate --policy goal --rule crowd --n-agents 16 --scenario circle \
+        --R 7 --max-cycles 800
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ from colav_env.config import EnvConfig, make_config
 from colav_env.controller import Controller
 from colav_env.core import BatchedCore
 from colav_env.sensing import Scaled
+from train.cli import check_rule
 from train.policies import (
     EpisodeRandomPolicy,
     ObsLayout,
@@ -419,6 +430,7 @@ def run_episodes(
     allow_partial: bool = False,
     controller: Controller | None = None,
     info_means: Sequence[str] = (),
+    rule: str = "law",
 ) -> tuple[EpisodeResults, Any]:
     """Run ``episodes`` episodes, ``n_scenes`` at a time, on the batched core.
 
@@ -426,18 +438,23 @@ def run_episodes(
     :param policy: observations (B, N, obs_dim) -> actions (B, N, n)
     :param episodes: how many episodes
     :param seed: episode e is seeded ``seed + e``
-    :param shield: install the avoidance shield
-    :param design: the shield's design (``None``: solved for ``config``); a design made for
-        another config puts the run outside the theorem (warned)
+    :param shield: install the shield ``rule``
+    :param design: the shield's design (``None``: solved for ``config``): a
+        :class:`shields.Design` for the law, a :class:`shields.CrowdDesign` for the crowd
+        rule; a design made for another config puts the run outside the guarantee (warned)
     :param shielded: the names of the agents that apply the shield (``None``: all)
     :param record: keep the positions of the first ``record`` episodes
     :param r: Ω radius for violations when unshielded (default: config.r); a shielded run
-        counts them against its design's r
+        counts them against its design's r (the crowd rule's r_g)
     :param controller: run this :class:`colav_env.controller.Controller` (e.g. a CBF filter,
         :func:`shields.cbf.cbf_controller`) instead of the shield; needs ``shield=False``,
         and Ω violations count against ``r``
     :param info_means: info keys whose per-episode mean (over steps and agents) goes to
         ``EpisodeResults.extra``, for those the controller reports
+    :param rule: the shield (with ``shield=True``): ``"law"``, the paper's eqs. (2)-(5), or
+        ``"crowd"``, the crowd rule (``docs/crowds.md``); an episode counts as certified only
+        where the rule's own hypotheses hold (:func:`crowd_hypothesis_problems` for the
+        crowd rule) and its ``certified`` info held throughout
     :param allow_partial: on Ctrl-C (or SIGTERM, in the CLIs) return the finished episodes
         ``seed … seed + k − 1`` (``partial=True``): the longest run of finished episodes from
         the first, so which episodes count never depends on how (or how fast) they ended
@@ -448,9 +465,24 @@ def run_episodes(
     B = min(n_scenes, episodes)
     if controller is not None and shield:
         raise ValueError("give controller= with shield=False: the run uses one controller")
+    check_rule(rule, flag="rule")
     used_design = None
     coverable = False  # whether an episode of this run can be fully certified at all
-    if shield:
+    if shield and rule == "crowd":
+        import warnings
+
+        from shields.crowd import crowd_controller, crowd_design
+
+        used_design = crowd_design(config) if design is None else design
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            controller = crowd_controller(config, used_design, strict=False, shielded=shielded)
+        for w in caught:
+            print(f"note: {w.message}", file=sys.stderr)
+        coverable = not crowd_hypothesis_problems(config, used_design, shielded)
+        if r is not None and r != used_design.r_g:
+            raise ValueError(f"r = {r} differs from the crowd rule's r_g = {used_design.r_g}")
+    elif shield:
         import warnings
 
         from shields.shield import checked_controller, hypothesis_problems
@@ -686,6 +718,7 @@ def evaluate(
     allow_partial: bool = False,
     trust_pickle: bool = False,
     crosstalk: float = 0.0,
+    rule: str = "law",
     **env_kwargs: Any,
 ) -> tuple[dict[str, Any], EpisodeResults]:
     """Evaluate one configuration; returns ``(summary, per-episode results)``.
@@ -695,7 +728,10 @@ def evaluate(
 
     :param crosstalk: the share ρ of μ̄_i the design must tolerate from other neighbours
         while one is in conflict (``shields.design(crosstalk=)``, ``docs/n_agents.md``); an
-        unshielded run counts Ω violations against that design's r too
+        unshielded run counts Ω violations against that design's r too. The law's only
+    :param rule: the shield: ``"law"`` (the paper's eqs. 2-5) or ``"crowd"`` (the crowd rule,
+        ``docs/crowds.md``, designed by :func:`shields.crowd_design`); with ``"crowd"`` the
+        radius violations count is its r_g, shielded or not
     :param env_kwargs: the env options (``n_agents``, ``scenario``, ``max_cycles``, ``R``, ...)
     """
     if "unshielded_agent" in env_kwargs:
@@ -705,13 +741,21 @@ def evaluate(
         )
     if not (math.isfinite(error_scale) and error_scale >= 0):
         raise ValueError(f"error_scale must be finite and >= 0, got {error_scale}")
+    check_rule_options(rule, crosstalk)
     base = make_config(**env_kwargs)
     design = None
-    if shield:
+    if shield and rule == "crowd":
+        from shields.crowd import crowd_design
+
+        design = crowd_design(base)
+        r = design.r_g
+    elif shield:
         from shields.shield import design_for
 
         design = design_for(base, **_design_options(crosstalk))
-    r = design.r if design is not None else _reference_r(base, crosstalk)
+        r = design.r
+    else:
+        r = _reference_r(base, crosstalk, rule=rule)
     config = stress_config(base, error_scale)
     pol = load_policy(policy, config, seed, trust_pickle=trust_pickle)
     res, used = run_episodes(
@@ -727,6 +771,7 @@ def evaluate(
         r=r,
         progress=progress,
         allow_partial=allow_partial,
+        rule=rule,
     )
     summary = summarize(res, r=r, r_star=config.r_star)
     summary["guarantee"] = guarantee_status(config, used, shielded)
@@ -738,6 +783,7 @@ def evaluate(
         "seed": seed,
         "error_scale": error_scale,
         "crosstalk": crosstalk,
+        "rule": rule,
         "shielded": None if shielded is None else list(shielded),
         "delta_designed": list(base.delta),
         "delta_actual": list(config.delta),
@@ -750,9 +796,17 @@ def evaluate(
 def guarantee_status(config: EnvConfig, design, shielded) -> dict[str, Any]:
     """Whether Theorem 4.1 (in its sampled-data form) covers the run: its hypotheses for this
     env and design. The claim "distance > r + ε throughout" then holds for the episodes with
-    no measurement beyond its declared bound (``sensing_bound_exceeded_episodes``)."""
+    no measurement beyond its declared bound (``sensing_bound_exceeded_episodes``). For a
+    :class:`shields.CrowdDesign`, the crowd rule's theorem (``docs/crowds.md``) and its claim
+    "every pair's distance > r_g throughout"."""
+    from shields.crowd import CrowdDesign
+
+    claim = "true distance > r + eps at all times, in every episode with "
     if design is None:
         problems = ["no shield"]
+    elif isinstance(design, CrowdDesign):
+        problems = crowd_hypothesis_problems(config, design, shielded)
+        claim = "every pair's true distance > r_g at all times, in every episode with "
     else:
         from shields.shield import hypothesis_problems
 
@@ -760,11 +814,37 @@ def guarantee_status(config: EnvConfig, design, shielded) -> dict[str, Any]:
     return {
         "hypotheses_met": not problems,
         "problems": problems,
-        "claim": "true distance > r + eps at all times, in every episode with "
-        "sensing_bound_exceeded = 0"
-        if not problems
+        "claim": claim + "sensing_bound_exceeded = 0" if not problems
         else "none (outside the theorem)",
-    }
+    }  # fmt: skip
+
+
+def crowd_hypothesis_problems(
+    config: EnvConfig, design, shielded: Sequence[str] | None = None
+) -> list[str]:
+    """The hypotheses of the crowd rule's theorem (``docs/crowds.md``) that an env with
+    ``config`` and the :class:`shields.CrowdDesign` ``design`` violates, as
+    :func:`shields.crowd_controller` checks them: the design's own conditions and its
+    primitives against the env's (:func:`shields.crowd.crowd_problems`: (H1), (H3), (H4)),
+    and every agent running the rule. (H2), every measurement within Δ_i, is checked at run
+    time (``sensing_bound_exceeded``); (H5), the starts, at reset; (H6) holds by the action
+    map."""
+    from shields.crowd import crowd_problems
+    from shields.shield import shielded_flags
+
+    out = crowd_problems(config, design)
+    if not all(shielded_flags(config, shielded)):
+        out.append("not every agent runs the rule; the guarantee needs all of them")
+    return out
+
+
+def check_rule_options(rule: str, crosstalk: float) -> None:
+    """Refuse a ``--rule`` that is not one of :data:`train.cli.RULES`, and ``--crosstalk``
+    with the crowd rule (the law's design option), each in one line naming the flag."""
+    check_rule(rule)
+    if rule == "crowd" and crosstalk:
+        raise ValueError(f"--crosstalk {crosstalk:g} is the law's design option; the crowd "
+                         "rule has none: drop it with --rule crowd")  # fmt: skip
 
 
 def _design_options(crosstalk: float) -> dict[str, Any]:
@@ -774,9 +854,17 @@ def _design_options(crosstalk: float) -> dict[str, Any]:
     return {"crosstalk": float(crosstalk)} if crosstalk else {}
 
 
-def _reference_r(config: EnvConfig, crosstalk: float = 0.0) -> float:
-    """Ω radius reported for unshielded runs: the r of the design the shield would use, so
-    shielded and unshielded violations count the same region."""
+def _reference_r(config: EnvConfig, crosstalk: float = 0.0, *, rule: str = "law") -> float:
+    """Ω radius reported for unshielded runs: the r of the design the shield would use (the
+    crowd rule's r_g with ``rule="crowd"``), so shielded and unshielded violations count the
+    same region."""
+    if rule == "crowd":
+        from shields.crowd import crowd_design
+
+        try:
+            return crowd_design(config).r_g
+        except ValueError:  # no feasible design for this env: report against config.r
+            return config.r
     options = _design_options(crosstalk)
     try:
         from shields.shield import design_for
@@ -808,10 +896,15 @@ def _csv_value(v: Any) -> Any:
     return int(v)
 
 
-def markdown_table(rows: dict[str, dict[str, Any]]) -> str:
-    """A markdown table, one row per named summary."""
+#: what a run's violations are called in its tables, per shield rule (the radius they count)
+VIOLATIONS = {"law": "Ω violations (≤ r)", "crowd": "r_g entries (≤ r_g)"}
+
+
+def markdown_table(rows: dict[str, dict[str, Any]], *, violations: str = VIOLATIONS["law"]) -> str:
+    """A markdown table, one row per named summary; ``violations`` heads the column of
+    entries into the guaranteed radius (:data:`VIOLATIONS`)."""
     head = (
-        "| run | episodes | collisions (≤ r*) | rate [95% CI] | Ω violations (≤ r) | "
+        f"| run | episodes | collisions (≤ r*) | rate [95% CI] | {violations} | "
         "success [95% CI] | min dist (min / q01 / mean) m | shield active |"
     )
     sep = "|" + "---|" * 8
@@ -836,13 +929,17 @@ def _count_ci(k: int, n: int, ci: Sequence[float] | None) -> str:
     return f"{k}/{n} {k / n:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
 
 
-def certificate_table(rows: dict[str, dict[str, Any]]) -> str:
+def certificate_table(
+    rows: dict[str, dict[str, Any]], *, violations: str = VIOLATIONS["law"]
+) -> str:
     """A markdown table of the certified split, one row per named summary: the share of
-    fully certified episodes, then collisions and Ω violations among them and among the
+    fully certified episodes, then collisions and Ω violations (``violations``: the name of
+    the entries into the guaranteed radius, :data:`VIOLATIONS`) among them and among the
     rest, each ``count/episodes rate [exact 95% interval]``."""
+    v = violations.split(" (")[0]
     head = (
-        "| run | episodes | certified [95% CI] | collisions, certified | Ω violations, "
-        "certified | collisions, uncertified | Ω violations, uncertified |"
+        f"| run | episodes | certified [95% CI] | collisions, certified | {v}, "
+        f"certified | collisions, uncertified | {v}, uncertified |"
     )
     lines = [head, "|" + "---|" * 7]
     for name, s in rows.items():
@@ -928,10 +1025,12 @@ def record_video(
     shielded: Sequence[str] | None = None,
     trust_pickle: bool = False,
     crosstalk: float = 0.0,
+    rule: str = "law",
     **env_kwargs: Any,
 ):
     """Record the evaluation's first episode (seed ``seed``) as an mp4, with the same env,
-    design, shielded agents and policy as :func:`evaluate` (bit-identical to its episode 0).
+    design, rule, shielded agents and policy as :func:`evaluate` (bit-identical to its
+    episode 0).
     """
     from colav_env import colav_v0
     from colav_env.render import record_episode
@@ -940,7 +1039,16 @@ def record_video(
     config = stress_config(base, error_scale)
     pol = load_policy(policy, config, seed, trust_pickle=trust_pickle)
     env = colav_v0.parallel_env(render_mode="rgb_array", config=config)
-    if shield:
+    check_rule_options(rule, crosstalk)
+    if shield and rule == "crowd":
+        import warnings
+
+        from shields import CrowdShield, crowd_design
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # outside the theorem is evaluate's note
+            env = CrowdShield(env, crowd_design(base), strict=False, shielded=shielded)
+    elif shield:
         import warnings
 
         from shields import AvoidanceShield
@@ -1001,9 +1109,12 @@ def run_label(
     n_agents: int = 2,
     R: float | None = None,
     crosstalk: float = 0.0,
+    rule: str = "law",
 ) -> str:
     """A run's name, carrying every option that changes the run (defaults left out)."""
     parts = [policy, "shielded" if shield else "unshielded"]
+    if rule != "law":  # unshielded, the rule still sets the radius violations count
+        parts.append(f"({rule} rule)" if shield else f"(r_g of the {rule} rule)")
     every = {f"agent_{i}" for i in range(n_agents)}
     if shield and shielded is not None and set(shielded) != every:
         parts.append(f"(shielded: {', '.join(shielded) or 'none'})")
@@ -1053,7 +1164,12 @@ class Args(RayArgs):
     more for a feasible design with the paper's sensing)"""
     crosstalk: float = 0.0
     """the crosstalk share rho the shield's design must tolerate (shields.design(crosstalk=),
-    docs/n_agents.md); 0: the default minimax design"""
+    docs/n_agents.md); 0: the default minimax design. The law's only: refused with --rule
+    crowd"""
+    rule: str = "law"
+    """the shield's rule: law (the paper's eqs. 2-5) or crowd (the crowd rule for any N,
+    docs/crowds.md); with crowd, violations count entries into its r_g (shield on or off) and
+    the certified split uses its certificate"""
     obs_neighbours: int | None = None
     """K, the nearest detected neighbours an observation shows (None: 1 for two agents, 4
     otherwise); a policy runs at another N only with the same K"""
@@ -1092,6 +1208,7 @@ def main(argv: list[str] | None = None) -> int:
     def work():
         if a.episodes < 1 or a.n_scenes < 1:
             raise ValueError("--episodes and --n-scenes must be >= 1")
+        check_rule_options(a.rule, a.crosstalk)
         return maybe_ray(
             Evaluation.of(sys.modules[__name__]),  # this module's functions, run on Ray
             a.ray,  # None: the plain local evaluate(), no Ray at all
@@ -1108,6 +1225,7 @@ def main(argv: list[str] | None = None) -> int:
             allow_partial=True,  # SIGINT/SIGTERM: keep the finished episodes
             trust_pickle=a.trust_pickle,
             crosstalk=a.crosstalk,
+            rule=a.rule,
             n_agents=a.n_agents,
             scenario=a.scenario,
             max_cycles=a.max_cycles,
@@ -1123,15 +1241,16 @@ def main(argv: list[str] | None = None) -> int:
         name = run_label(a.policy, shield=a.shield, error_scale=a.error_scale,
                          shielded=a.shielded, scenario=a.scenario,
                          max_cycles=a.max_cycles, seed=a.seed, n_agents=a.n_agents,
-                         R=a.R, crosstalk=a.crosstalk)  # fmt: skip
+                         R=a.R, crosstalk=a.crosstalk, rule=a.rule)  # fmt: skip
         if summary["partial"]:
             lo, hi = summary["seeds"]
             print(f"train.evaluate: {stop.name or 'interrupted'}: PARTIAL, {summary['episodes']} "
                   f"of {a.episodes} episodes (seeds {lo}…{hi})", file=sys.stderr)  # fmt: skip
             name += " (partial)"
-        table = markdown_table({name: summary})
+        violations = VIOLATIONS[a.rule]
+        table = markdown_table({name: summary}, violations=violations)
         if a.shield:  # which episodes the theorem's claim covers, and what the rest did
-            table += "\n" + certificate_table({name: summary})
+            table += "\n" + certificate_table({name: summary}, violations=violations)
         print(table, end="")
         if a.json:
             atomic_write_json(a.json, summary)
@@ -1148,13 +1267,13 @@ def main(argv: list[str] | None = None) -> int:
             )
             design = summary["config"]["design"]
             figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name,
-                                r_bar=None if design is None else design["r_bar"],
+                                r_bar=None if design is None else design.get("r_bar"),
                                 dt=make_config(max_cycles=a.max_cycles).dt)  # fmt: skip
         if a.video:
             video = record_video(a.video, policy=a.policy, shield=a.shield, seed=a.seed,
                                  error_scale=a.error_scale, shielded=a.shielded,
                                  trust_pickle=a.trust_pickle, crosstalk=a.crosstalk,
-                                 n_agents=a.n_agents, scenario=a.scenario,
+                                 rule=a.rule, n_agents=a.n_agents, scenario=a.scenario,
                                  max_cycles=a.max_cycles,
                                  **_env_flags(a))  # fmt: skip
             print(f"wrote {video.path} ({video.frames} frames, {video.steps} steps)")
