@@ -3,6 +3,16 @@ shield and without it, evaluated at N = 4, 8 and 16.
 
     python -m train.n_agents --out results/n_agents          # the full run (~8 min on 2 cores)
     python -m train.n_agents --out /tmp/quick --timesteps 50000 --episodes 50 --eval-n 4 8
+    python -m train.n_agents --rule crowd --out results/n_agents_crowd   # the crowd rule
+
+``--rule`` picks the shield of the shielded training and of every "shield on" row: ``law``
+(the default: the paper's eqs. 2–5 with the ``--crosstalk`` design) or ``crowd`` (the crowd
+rule of ``docs/crowds.md``, designed by ``shields.crowd_design`` at each N; ``--crosstalk``
+is the law's and must stay at its default). With ``crowd`` every row, shield on or off,
+counts entries into the rule's guaranteed radius r_g (where the law's rows count Ω, r), its
+certified split uses the rule's certificate, and the record adds the issue-19 target
+(``crowd_target``: behind the rule at N = 16, success ≥ 90 % with 0 collisions over 1000
+episodes). The unshielded training is the same either way (no shield, no rule).
 
 What it does, in order:
 
@@ -84,7 +94,7 @@ from colav_env.atomic import atomic_write_text
 from colav_env.config import RewardConfig, make_config
 from train import evaluate as ev
 from train import ppo
-from train.cli import Interrupts, dataclass_parser, given_fields, parse_into
+from train.cli import Interrupts, check_rule, dataclass_parser, given_fields, parse_into
 from train.rundir import (
     PartialRecord,
     RunLock,
@@ -147,7 +157,11 @@ class Args:
     R: float = 7.0
     """detection radius R_i of every agent [m]"""
     crosstalk: float = 0.1
-    """the crosstalk share rho the design tolerates (shields.design(crosstalk=))"""
+    """the crosstalk share rho the design tolerates (shields.design(crosstalk=)); the law's
+    only: with --rule crowd it stays at its default (unused)"""
+    rule: str = "law"
+    """the shield of the shielded training and of the shield-on rows: law (the paper's eqs.
+    2-5) or crowd (the crowd rule for any N, docs/crowds.md)"""
     obs_neighbours: int = 3
     """K, neighbour slots of the observation (the same at every N)"""
     max_cycles: int = 400
@@ -224,11 +238,19 @@ class Args:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0, got "
                                  f"{getattr(self, name)}")  # fmt: skip
+        check_rule(self.rule)
+        if self.rule == "crowd" and self.crosstalk != CROSSTALK_DEFAULT:
+            raise ValueError(f"--crosstalk {self.crosstalk:g} is the law's design option; the "
+                             "crowd rule has none: drop it with --rule crowd")  # fmt: skip
         for name in ("reward_progress", "reward_success", "reward_collision", "reward_effort",
                      "reward_time"):  # fmt: skip
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"--{name.replace('_', '-')} must be finite, got "
                                  f"{getattr(self, name)}")  # fmt: skip
+
+
+#: the law's crosstalk share by default (:attr:`Args.crosstalk`; unused by the crowd rule)
+CROSSTALK_DEFAULT = Args.crosstalk
 
 
 def _reward(a: Args) -> RewardConfig:
@@ -240,6 +262,10 @@ def _reward(a: Args) -> RewardConfig:
 def ppo_args(a: Args, *, shield: bool, timesteps: int, time_limit: float | None) -> ppo.Args:
     """The :class:`train.ppo.Args` of one training run of the experiment."""
     own = {f.name: getattr(a, f.name) for f in dataclasses.fields(ppo.Args) if hasattr(a, f.name)}
+    if not shield:  # no shield, no rule: the same unshielded training whatever --rule says
+        own["rule"] = "law"
+    elif a.rule == "crowd":  # the crosstalk share is the law's design option
+        own["crosstalk"] = 0.0
     name = "ppo_shielded" if shield else "ppo_unshielded"
     return ppo.Args(**{
         **own, "out": str(Path(a.out) / name), "shield": shield, "n_agents": a.train_n,
@@ -325,7 +351,13 @@ class Experiment:
             if self.a.resume:
                 source = out / "summary.json"
                 old = read_record(source)
-                self.a = resumed_args(Args, self.a, self.flags, old.get("args"),
+                saved = old.get("args")
+                if isinstance(saved, dict):
+                    # how the recorded run was started is no setting of it: a run begun with
+                    # --overwrite (make demo-n's default) resumes too
+                    saved = {k: v for k, v in saved.items() if k not in ("resume", "overwrite")}
+                    saved.setdefault("rule", "law")  # recorded before --rule: the law's run
+                self.a = resumed_args(Args, self.a, self.flags, saved,
                                       may_change=RESUME_MAY_CHANGE, source=source)  # fmt: skip
                 (out / "summary.md").unlink(missing_ok=True)  # written again at the end
             elif self.a.overwrite:
@@ -373,9 +405,10 @@ class Experiment:
             load[f"after {key} training"] = os.getloadavg()
             rec.done(f"training {key}")
 
+        behind = "the crowd rule" if a.rule == "crowd" else "the shield"
         train_or_keep(
             "shielded", ppo_args(a, shield=True, timesteps=a.timesteps, time_limit=a.time_limit),
-            f"{PROG}: training behind the shield at N = {a.train_n} (at most "
+            f"{PROG}: training behind {behind} at N = {a.train_n} (at most "
             f"{a.timesteps:,} agent-steps or {a.time_limit:g} s)",
         )  # fmt: skip
         budget = int(training["shielded"]["timesteps_trained"])
@@ -406,8 +439,8 @@ class Experiment:
                     t0 = time.perf_counter()
                     summary, res = ev.evaluate(
                         policy=path, shield=shield, episodes=a.episodes, seed=a.eval_seed,
-                        n_scenes=a.n_scenes_eval, crosstalk=a.crosstalk, progress=a.progress,
-                        **env_options(a, n_agents, max_cycles),
+                        n_scenes=a.n_scenes_eval, crosstalk=_crosstalk(a), rule=a.rule,
+                        progress=a.progress, **env_options(a, n_agents, max_cycles),
                     )  # fmt: skip
                     summary["wall_s"] = time.perf_counter() - t0
                     summary["n_agents"] = n_agents
@@ -418,7 +451,7 @@ class Experiment:
                         designs[str(n_agents)] = summary["config"]["design"]
                     rec.done(name)
                     print(f"  {name}: success {summary['success_rate']:.3f}, collisions "
-                          f"{summary['collisions']}, violations {summary['violations']}, "
+                          f"{summary['collisions']}, {_violations(a)} {summary['violations']}, "
                           f"certified {summary['certified_share']:.3f} "
                           f"({summary['wall_s']:.0f} s)", flush=True)  # fmt: skip
         order = plan(a)
@@ -445,6 +478,7 @@ class Experiment:
                 and s["episodes"] >= 1000
             ),  # fmt: skip
         }
+        crowd_target = _crowd_target(rows) if a.rule == "crowd" else None
         load["end"] = os.getloadavg()
         unique = {json.dumps(_design_signature(d)) for d in designs.values()}
         result = {
@@ -469,6 +503,7 @@ class Experiment:
             "same_design_at_every_n": len(unique) <= 1,
             "rows": rows,
             "target": target,
+            **({"crowd_target": crowd_target} if crowd_target is not None else {}),
             "tuning": list(TUNING),
             "load_average": load,
             "code": code,
@@ -481,6 +516,41 @@ class Experiment:
         result = {**rec.fields, "partial": rec.partial, "missing": rec.missing}
         atomic_write_text(out / "summary.md", table(result))
         return result
+
+
+def _crosstalk(a: Args) -> float:
+    """The crosstalk share the evaluations' design tolerates (the law's; 0 for the crowd)."""
+    return a.crosstalk if a.rule == "law" else 0.0
+
+
+def _violations(a: Args) -> str:
+    """What a row's violations are: entries into Ω (the law's r) or into the crowd's r_g."""
+    return "r_g entries" if a.rule == "crowd" else "violations"
+
+
+#: the crowd rule's target (issue 19): PPO trained at N = 4 behind it, evaluated behind it at
+#: this N, reaches the goal in at least this share of 1000 episodes with no collision
+CROWD_TARGET_N, CROWD_TARGET_SUCCESS = 16, 0.9
+
+
+def _crowd_target(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The crowd rule's target (:data:`CROWD_TARGET_N`), as measured (``met`` is false when
+    its row was not evaluated)."""
+    key = row_name("PPO trained shielded", True, CROWD_TARGET_N)
+    s = rows.get(key)
+    return {
+        "row": key,
+        "success_rate_at_least": CROWD_TARGET_SUCCESS,
+        "collisions": 0,
+        "success_rate": None if s is None else s["success_rate"],
+        "measured_collisions": None if s is None else s["collisions"],
+        "met": bool(
+            s is not None
+            and s["success_rate"] >= CROWD_TARGET_SUCCESS
+            and s["collisions"] == 0
+            and s["episodes"] >= 1000
+        ),  # fmt: skip
+    }
 
 
 def run(a: Args, flags: set[str] | None = None) -> dict[str, Any]:
@@ -525,14 +595,19 @@ def _ci(k: int, n: int, ci) -> str:
 
 
 def table(result: dict[str, Any]) -> str:
-    """The markdown table of a result (:func:`run`): one row per policy, shield and N."""
+    """The markdown table of a result (:func:`run`): one row per policy, shield and N, with
+    the run's rule (the shield of the shielded training and of the shield-on rows; a record
+    written before ``--rule`` is the law's) and its guaranteed radius's entries (Ω, r, for the
+    law; r_g for the crowd rule)."""
+    rule = result["args"].get("rule", "law")
+    vio = ev.VIOLATIONS[rule]
+    short = vio.split(" (")[0]
     head = (
-        "| policy | shield | N | episodes | success [95% CI] | collisions (≤ r*) [95% CI] | "
-        "Ω violations (≤ r) [95% CI] | certified episodes [95% CI] | certified: collisions, "
-        "Ω violations | uncertified: collisions, Ω violations | time to goal mean / median "
-        "[s] | min distance [m] |"
+        f"| policy | shield | rule | N | episodes | success [95% CI] | collisions (≤ r*) [95% CI] "
+        f"| {vio} [95% CI] | certified episodes [95% CI] | certified: collisions, {short} | "
+        f"uncertified: collisions, {short} | time to goal mean / median [s] | min distance [m] |"
     )
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for name, s in result["rows"].items():
         policy, shield, _ = (p.strip() for p in name.split(",", 2))
         n = s["episodes"]
@@ -540,7 +615,7 @@ def table(result: dict[str, Any]) -> str:
         ttg = s["time_to_goal"]
         time_cell = "–" if not ttg["n"] else f"{ttg['mean']:.2f} / {ttg['median']:.2f}"
         cells = [
-            policy, shield.replace("shield ", ""), str(s["n_agents"]), str(n),
+            policy, shield.replace("shield ", ""), rule, str(s["n_agents"]), str(n),
             _ci(s["successes"], n, s["success_rate_ci95"]),
             _ci(s["collisions"], n, s["collision_rate_ci95"]),
             _ci(s["violations"], n, s["violation_rate_ci95"]),
@@ -570,17 +645,40 @@ def table(result: dict[str, Any]) -> str:
             if k not in ("shield", "timesteps", "time_limit", "checkpoint_every")
         ) + ".",
         "",
-        "Designs (r, r̄_i per N): " + "; ".join(
-            f"N = {n}: r = {d['r']:.3f} m, r̄ = "
-            f"{', '.join(f'{x:.3f}' for x in sorted(set(d['r_bar'])))} m"
-            for n, d in result["designs"].items()
-        ) + ".",
+        _designs_note(rule, result["designs"]),
     ]  # fmt: skip
+    ct = result.get("crowd_target")
+    if ct is not None:
+        notes[2:2] = [
+            "",
+            f"Crowd target (issue 19: PPO trained at N = {result['args']['train_n']} behind the "
+            f"crowd rule, evaluated behind it at N = {CROWD_TARGET_N}): success ≥ "
+            f"{ct['success_rate_at_least']:g} with 0 collisions over 1000 episodes — "
+            f"{'met' if ct['met'] else 'NOT met'} (success {_num(ct['success_rate'])}, "
+            f"collisions {_count(ct['measured_collisions'])}).",
+        ]
     return "\n".join(lines) + "\n" + "\n".join(notes) + "\n"
+
+
+def _designs_note(rule: str, designs: dict[str, Any]) -> str:
+    """The designs per N in one line: the law's r and r̄_i, or the crowd rule's r_g."""
+    if rule == "crowd":
+        return "Crowd-rule designs (r_g per N): " + "; ".join(
+            f"N = {n}: r_g = {d['r_g']:.3f} m" for n, d in designs.items()
+        ) + "."  # fmt: skip
+    return "Designs (r, r̄_i per N): " + "; ".join(
+        f"N = {n}: r = {d['r']:.3f} m, r̄ = "
+        f"{', '.join(f'{x:.3f}' for x in sorted(set(d['r_bar'])))} m"
+        for n, d in designs.items()
+    ) + "."  # fmt: skip
 
 
 def _num(v: float | None) -> str:
     return "–" if v is None else f"{v:.3f}"
+
+
+def _count(v: int | None) -> str:
+    return "–" if v is None else str(v)
 
 
 def main(argv: list[str] | None = None) -> int:
