@@ -43,6 +43,10 @@ variants are compiled in the run, uncached (~1 min each).
 bound for the antipodes) or ``random`` (whose whole-scene rejection draw fails from N = 16 on
 at the default arena: ``RuntimeError`` naming ``arena``).
 
+``--crowd`` also times, in the same round-robin, the VecEnv behind the crowd rule
+(``shields.make_vec_env(B, rule="crowd", ...)``, ``docs/crowds.md``), and prints its
+agent-steps/s and its ratio to VMAS beside the law's.
+
 ``--R`` sets every agent's detection radius R_i (default: the env's, the paper's 5.3 / 5.6 m
 by agent parity); the shield's design must be feasible for it (``shields.design_for``).
 """
@@ -137,6 +141,11 @@ def colav_things(N: int, B: int, a, actions: np.ndarray, split: bool) -> tuple[l
     things = [
         Timed("colav VecEnv", lambda s: venv.step(actions[s % cycle]), B * N * S, "agent-substeps")
     ]
+    if a.crowd:
+        crowd = shields.make_vec_env(B, seed=0, rule="crowd", **options)
+        crowd.reset()
+        things.append(Timed("colav VecEnv (crowd rule)", lambda s: crowd.step(actions[s % cycle]),
+                            B * N * S, "agent-substeps"))  # fmt: skip
     if split:
         core = venv.core
         acts = actions.reshape(cycle, B, N, -1).astype(np.float64)
@@ -339,6 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=200, help="cap on steps per timing")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--split", action="store_true", help="also time colav's core variants")
+    p.add_argument("--crowd", action="store_true",
+                   help="also time the VecEnv behind the crowd rule (shields.crowd)")  # fmt: skip
     p.add_argument(
         "--phases",
         action="store_true",
@@ -376,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
         things, S = colav_things(N, B, a, actions, a.split)
         vm_things, vm_substeps = vmas_things(N, B, cycle, a.vmas_threads) if a.vmas_threads \
             else ([], None)  # fmt: skip
-        things[1:1] = vm_things
+        things[1 + bool(a.crowd) : 1 + bool(a.crowd)] = vm_things
         for t in things:
             t.calibrate(a.seconds, a.max_steps)
         load_before = load()
@@ -412,6 +423,10 @@ def main(argv: list[str] | None = None) -> int:
             row["vmas_agent_steps_per_s"] = best.rate()
             row["vmas_best"] = best.name
             row["ratio"] = row["colav_agent_steps_per_s"] / best.rate()
+            if a.crowd:
+                crowd_rate = things[1].rate() / S
+                row["crowd_agent_steps_per_s"] = crowd_rate
+                row["crowd_ratio"] = crowd_rate / best.rate()
             msg += "; " + ", ".join(
                 f"{t.name.split(', ')[1]}: VMAS {t.rate():.3e} agent-steps/s "
                 f"({t.ms_per_step():.1f} ms/step, spread {t.spread():.0%})"
@@ -426,12 +441,16 @@ def main(argv: list[str] | None = None) -> int:
     head = f"{'N':>4s} {'B':>6s} {'colav agent-substeps/s':>23s} {'colav agent-steps/s':>20s}"
     if a.vmas_threads:
         head += f" {'VMAS agent-steps/s':>19s} {'ratio':>7s}"
+        if a.crowd:
+            head += f" {'crowd agent-steps/s':>20s} {'crowd ratio':>12s}"
     print(head + f" {'ns/pair-substep':>16s}")
     for row in rows:
         line = (f"{row['N']:4d} {row['B']:6d} {row['colav_agent_substeps_per_s']:23.3e} "
                 f"{row['colav_agent_steps_per_s']:20.3e}")  # fmt: skip
         if a.vmas_threads:
             line += f" {row['vmas_agent_steps_per_s']:19.3e} {row['ratio']:7.2f}"
+            if a.crowd:
+                line += f" {row['crowd_agent_steps_per_s']:20.3e} {row['crowd_ratio']:12.2f}"
         print(line + f" {row['ns_per_pair_substep']:16.2f}")
     if a.split:
         print("\ncolav ms per policy step (all B scenes):")
