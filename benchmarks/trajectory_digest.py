@@ -3,11 +3,12 @@
     python benchmarks/trajectory_digest.py            # in each checkout; compare the lines
 
 Each line digests every observation, reward, done and info value of one run: PettingZoo
-episodes (plain, shielded, the paper's scenario, the adversary, noise + delay) and SB3
-VecEnv runs at 8 scenes (the serial kernel) and 128 (the parallel one), plain and shielded,
-under seeded random actions. It runs on the checkout it is in and on older layouts of the
-package too (it finds the shielded VecEnv either in shields or behind ``shield=True``).
-Infos added since (:data:`DIGESTED`) are left out, so the digests compare what both have.
+episodes (plain, shielded, the paper's scenario, the adversary, noise + delay; and eight
+agents on the circle, plain, behind the law and behind the crowd rule) and SB3 VecEnv runs
+at 8 scenes (the serial kernel) and 128 (the parallel one), plain and shielded, under seeded
+random actions. It runs on the checkout it is in and on older layouts of the package too
+(it finds the shielded VecEnv either in shields or behind ``shield=True``; a checkout
+without the crowd rule prints n/a for it). Infos added since (:data:`DIGESTED`) are left out, so the digests compare what both have.
 """
 
 from __future__ import annotations
@@ -44,9 +45,15 @@ def vec_env(B: int, shield: bool, seed: int):
     return make_vec_env(B, seed=seed)
 
 
-def pettingzoo(shield: bool, seed: int, steps: int = 150, **kw) -> str:
+def pettingzoo(shield: bool | str, seed: int, steps: int = 150, **kw) -> str:
     env = colav_v0.parallel_env(**kw)
-    if shield:
+    if shield == "crowd":
+        try:
+            from shields import CrowdShield
+        except ImportError:  # a checkout from before the crowd rule
+            return "n/a (no crowd rule)"
+        env = CrowdShield(env)
+    elif shield:
         env = AvoidanceShield(env, strict=False)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -94,6 +101,15 @@ RUNS = {
     "vecenv 8 shielded": lambda: vecenv(8, True),
     "vecenv 128 plain": lambda: vecenv(128, False),
     "vecenv 128 shielded": lambda: vecenv(128, True),
+    "pettingzoo N=8 circle plain": lambda: pettingzoo(
+        False, 6, n_agents=8, scenario="circle", R=7.0
+    ),
+    "pettingzoo N=8 circle shielded": lambda: pettingzoo(
+        True, 7, n_agents=8, scenario="circle", R=7.0
+    ),
+    "pettingzoo N=8 circle crowd": lambda: pettingzoo(
+        "crowd", 8, n_agents=8, scenario="circle", R=7.0
+    ),
 }
 
 if __name__ == "__main__":
