@@ -8,7 +8,8 @@ agents on the circle, plain, behind the law and behind the crowd rule) and SB3 V
 at 8 scenes (the serial kernel) and 128 (the parallel one), plain and shielded, under seeded
 random actions. It runs on the checkout it is in and on older layouts of the package too
 (it finds the shielded VecEnv either in shields or behind ``shield=True``; a checkout
-without the crowd rule prints n/a for it). Infos added since (:data:`DIGESTED`) are left out, so the digests compare what both have.
+without the crowd rule prints n/a for it). Infos added since (:data:`DIGESTED`) are left
+out, so the digests compare what both have.
 """
 
 from __future__ import annotations
