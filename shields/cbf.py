@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pettingzoo.utils.env import AECEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from colav_env._jit import file_digest, jit, renamed
@@ -57,11 +56,9 @@ from colav_env.controller import (
     REDUCE_MEAN,
     Controller,
     control_function,
-    damped_controller,
 )
-from colav_env.env import ColavParallelEnv
 from shields.qp import INFEASIBLE, beta_at, g_at, least_violating, out_at, solve, work_size
-from shields.shield import shielded_flags
+from shields.shield import shielded_flags, unshielded_base
 
 __all__ = [
     "VARIANTS",
@@ -558,18 +555,7 @@ class CBFShield(BaseParallelWrapper):
         velocity_tau: float | None = None,
         velocity_margin: float = 0.0,
     ) -> None:
-        if isinstance(env, AECEnv):
-            raise TypeError(
-                f"CBFShield wraps a colav *parallel* env (colav_v0.parallel_env()), got "
-                f"{type(env).__name__}; for the AEC view shield the parallel env first and "
-                "convert it: pettingzoo.utils.parallel_to_aec(CBFShield(parallel_env()))"
-            )
-        if not isinstance(getattr(env, "unwrapped", None), ColavParallelEnv):
-            raise TypeError(f"CBFShield wraps a colav parallel env, got {env!r}")
-        base = env.unwrapped
-        installed = base.core.controller
-        if installed.name != damped_controller(base.core.k).name:
-            raise ValueError(f"this env already runs the controller {installed.name!r}")
+        base = unshielded_base(env, "CBFShield")
         controller = cbf_controller(
             base.config,
             variant=variant,

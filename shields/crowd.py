@@ -49,15 +49,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pettingzoo.utils.env import AECEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from colav_env.config import EnvConfig
 from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, REDUCE_MIN, Controller, control_function
-from colav_env.env import ColavParallelEnv
 from colav_env.sensing_terms import neighbour
 from shields.conditions import InfeasibleDesignError
-from shields.shield import shielded_flags
+from shields.shield import _config_of, shielded_flags, unshielded_base
 
 __all__ = [
     "CrowdDesign",
@@ -550,15 +548,6 @@ class CrowdDesign:
         return cls(**d)
 
 
-def _config_of(env_or_config) -> EnvConfig:
-    if isinstance(env_or_config, EnvConfig):
-        return env_or_config
-    cfg = getattr(getattr(env_or_config, "unwrapped", env_or_config), "config", None)
-    if not isinstance(cfg, EnvConfig):
-        raise TypeError(f"expected a colav env or EnvConfig, got {type(env_or_config).__name__}")
-    return cfg
-
-
 def crowd_design(
     env_or_config,
     *,
@@ -719,18 +708,7 @@ class CrowdShield(BaseParallelWrapper):
         strict: bool = True,
         shielded: Any = None,
     ) -> None:
-        if isinstance(env, AECEnv):
-            raise TypeError(
-                f"CrowdShield wraps a colav *parallel* env (colav_v0.parallel_env()), got "
-                f"{type(env).__name__}; shield the parallel env first and convert it: "
-                "pettingzoo.utils.parallel_to_aec(CrowdShield(parallel_env()))"
-            )
-        if not isinstance(getattr(env, "unwrapped", None), ColavParallelEnv):
-            raise TypeError(f"CrowdShield wraps a colav parallel env, got {env!r}")
-        base = env.unwrapped
-        installed = base.core.controller
-        if installed.owner is not None or installed.info_keys:
-            raise ValueError(f"this env already runs the controller {installed.name!r}")
+        base = unshielded_base(env, "CrowdShield")
         controller = crowd_controller(base.config, design, strict=strict, shielded=shielded)
         super().__init__(env)
         self.controller = controller

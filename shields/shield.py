@@ -42,6 +42,7 @@ __all__ = [
     "install",
     "hypothesis_problems",
     "DEFAULT_SPEED_MARGIN",
+    "unshielded_base",
 ]
 
 #: The separating-speed margin [m/s] of :func:`design_for`'s designs: in the worst case each
@@ -137,6 +138,25 @@ def design_for(env_or_config, **kwargs) -> Design:
 def _cached_design(mu, eta, delta, R, r_star, kwargs) -> Design:
     """:func:`shields.design` memoised (designs are immutable; envs are built often)."""
     return design(mu=mu, eta=eta, delta=delta, R=R, r_star=r_star, **dict(kwargs))
+
+
+def unshielded_base(env, wrapper: str) -> ColavParallelEnv:
+    """The colav parallel env under ``env`` for a shield named ``wrapper`` to wrap: refuses an
+    AEC env, anything that is not a colav parallel env, and an env that already runs a
+    controller other than its own damped objective (one shield per env)."""
+    if isinstance(env, AECEnv):
+        raise TypeError(
+            f"{wrapper} wraps a colav *parallel* env (colav_v0.parallel_env()), got "
+            f"{type(env).__name__}; for the AEC view shield the parallel env first and "
+            f"convert it: pettingzoo.utils.parallel_to_aec({wrapper}(parallel_env()))"
+        )
+    if not isinstance(getattr(env, "unwrapped", None), ColavParallelEnv):
+        raise TypeError(f"{wrapper} wraps a colav parallel env, got {env!r}")
+    base = env.unwrapped
+    installed = base.core.controller
+    if installed.name != damped_controller(base.core.k).name:
+        raise ValueError(f"this env already runs the controller {installed.name!r}")
+    return base
 
 
 def _config_of(env_or_config) -> EnvConfig:
@@ -305,19 +325,8 @@ class AvoidanceShield(BaseParallelWrapper):
             raise TypeError("AvoidanceShield(agents=...) is now AvoidanceShield(shielded=...)")
         if renamed:
             raise TypeError(f"AvoidanceShield got unexpected keyword(s) {sorted(renamed)}")
-        if isinstance(env, AECEnv):
-            raise TypeError(
-                f"AvoidanceShield wraps a colav *parallel* env (colav_v0.parallel_env()), got "
-                f"{type(env).__name__}; for the AEC view shield the parallel env first and "
-                "convert it: pettingzoo.utils.parallel_to_aec(AvoidanceShield(parallel_env()))"
-            )
-        if not isinstance(getattr(env, "unwrapped", None), ColavParallelEnv):
-            raise TypeError(f"AvoidanceShield wraps a colav parallel env, got {env!r}")
+        base = unshielded_base(env, "AvoidanceShield")
         super().__init__(env)
-        base = env.unwrapped
-        installed = base.core.controller
-        if installed.name != damped_controller(base.core.k).name:
-            raise ValueError(f"this env already runs the controller {installed.name!r}")
         flags = shielded_flags(base.config, shielded)
         named = zip(base.possible_agents, flags, strict=True)
         self.shielded_agents = tuple(a for a, f in named if f)
