@@ -673,3 +673,21 @@ def test_sigterm_to_a_real_compare_shields_process(tmp_path):
     assert one_line(err).startswith("train.compare_shields: SIGTERM: PARTIAL, ")
     data = json.loads(out.read_text())
     assert data["partial"] is True and len(data["rows"]) >= 1 and data["missing"]
+
+
+@pytest.mark.parametrize("module", ["train.demo", "train.n_agents"])
+def test_a_run_started_with_overwrite_resumes_with_resume_alone(module, tmp_path):
+    """make demo / demo-n start with --overwrite; that is how the run was started, not one
+    of its settings, so --resume alone must continue it (it was refused: '--resume and
+    --overwrite exclude each other')."""
+    import dataclasses
+    import importlib
+
+    Args = importlib.import_module(module).Args
+    saved = json.loads(json.dumps(dataclasses.asdict(Args())))  # as a record holds it
+    saved.update(overwrite=True, resume=False)
+    given = Args(resume=True)
+    may = ("out", "resume", "overwrite")
+    got = rundir.resumed_args(Args, given, {"resume"}, saved, may_change=may,
+                              source=tmp_path / "summary.json")  # fmt: skip
+    assert got.resume is True and got.overwrite is False

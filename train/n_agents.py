@@ -353,9 +353,6 @@ class Experiment:
                 old = read_record(source)
                 saved = old.get("args")
                 if isinstance(saved, dict):
-                    # how the recorded run was started is no setting of it: a run begun with
-                    # --overwrite (make demo-n's default) resumes too
-                    saved = {k: v for k, v in saved.items() if k not in ("resume", "overwrite")}
                     saved.setdefault("rule", "law")  # recorded before --rule: the law's run
                 self.a = resumed_args(Args, self.a, self.flags, saved,
                                       may_change=RESUME_MAY_CHANGE, source=source)  # fmt: skip

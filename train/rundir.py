@@ -285,6 +285,11 @@ def _check_type(value: Any, kind: Any) -> bool:
     return False
 
 
+#: the fields that say how a run is started, never taken from its record: a run begun with
+#: --overwrite (make demo's and demo-n's default) resumes with --resume alone
+HOW_STARTED = ("resume", "overwrite")
+
+
 def resumed_args(
     cls: type, given: Any, flags: set[str], saved: Any, *, may_change: Sequence[str], source: Path
 ) -> Any:
@@ -303,6 +308,9 @@ def resumed_args(
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         mine = getattr(given, f.name)
+        if f.name in HOW_STARTED:  # how the recorded run was started is no setting of it
+            values[f.name] = mine
+            continue
         if f.name in may_change:
             values[f.name] = mine if f.name in flags or f.name not in saved else saved[f.name]
             continue
