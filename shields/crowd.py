@@ -648,6 +648,11 @@ def crowd_controller(
     d = crowd_design(config) if design is None else design
     if not isinstance(d, CrowdDesign):
         raise TypeError(f"design must be a CrowdDesign, got {type(d).__name__}")
+    if len(d.mu) != config.n_agents:  # no rule to run at all, strict or not
+        raise InfeasibleDesignError(
+            f"the design is for {len(d.mu)} agents, the env has {config.n_agents}: solve it for "
+            "this env (crowd_design(env))"
+        )
     flags = shielded_flags(config, shielded)
     problems = crowd_problems(config, d)
     if not all(flags):

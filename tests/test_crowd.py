@@ -343,6 +343,14 @@ def test_strict_shield_refuses_a_design_for_another_env():
         CrowdShield(env, weaker)
 
 
+def test_a_design_for_another_n_is_refused_strict_or_not():
+    d = crowd_design(make_config(n_agents=4, scenario="circle", R=7.0))
+    cfg = make_config(n_agents=8, scenario="circle", R=7.0)
+    for strict in (True, False):
+        with pytest.raises(InfeasibleDesignError, match="design is for 4 agents, the env has 8"):
+            crowd_controller(cfg, d, strict=strict)
+
+
 def test_starts_inside_the_clearance_are_refused():
     env = CrowdShield(colav_v0.parallel_env(n_agents=3, scenario="circle", R=7.0))
     q = np.array([[0.0, 0.0], [env.design.start_clearance * 0.9, 0.0], [0.0, 10.0]])
