@@ -511,6 +511,7 @@ def test_train_ppo_on_a_signal_says_what_was_kept_and_how_to_resume(signum, tmp_
         [sys.executable, "-m", "train.ppo", "--timesteps", "100000000", "--out", str(out),
          *TINY, "--no-sb3-zip"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group: only the signal sent here reaches it
     )  # fmt: skip
     latest = out / "checkpoints" / art.LATEST_FILE
     try:

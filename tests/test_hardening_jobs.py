@@ -657,6 +657,7 @@ def test_sigterm_to_a_real_compare_shields_process(tmp_path):
         [sys.executable, "-m", "train.compare_shields", "--episodes", "2", "--max-cycles", "20",
          "--json", str(out)],
         cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group: only the signal sent here reaches it
     )  # fmt: skip
     rows = 0
     deadline = time.monotonic() + 300
