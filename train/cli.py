@@ -191,6 +191,29 @@ class Interrupts:
                   "nothing written", file=sys.stderr)  # fmt: skip
             return None, self.exit_code()
 
+    def run_partial(
+        self,
+        prog: str,
+        work: Callable[[], Any],
+        status: Callable[[], str],
+        fatal: tuple[type[BaseException], ...] = (),
+    ) -> tuple[Any, int | None]:
+        """``work()`` under the run-writing CLIs' contract (``train.demo``, ``train.n_agents``):
+        ``(result, None)``; or, after one line on stderr, ``(None, 2)`` for a ``ValueError``,
+        ``(None, 1)`` for one of ``fatal`` (a stage that failed), and ``(None, 128 + signum)``
+        for an interrupt, whose line reads ``PARTIAL, status()`` (what was kept)."""
+        try:
+            return work(), None
+        except ValueError as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return None, 2
+        except fatal as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return None, 1
+        except KeyboardInterrupt:
+            print(f"{prog}: {self.name or 'interrupted'}: PARTIAL, {status()}", file=sys.stderr)
+            return None, self.exit_code()
+
     def exit_code(self) -> int:
         """128 + the signal's number (130 for SIGINT, 143 for SIGTERM); 130 if none was
         recorded (a ``KeyboardInterrupt`` raised otherwise)."""

@@ -535,18 +535,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_into(Args, p, argv)
     demo = Demo(args, given_fields(p, argv), argv)
     with Interrupts() as stop:
-        try:
-            md = demo.run()
-        except ValueError as exc:
-            print(f"{PROG}: {exc}", file=sys.stderr)
-            return 2
-        except StageFailed as exc:
-            print(f"{PROG}: {exc}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print(f"{PROG}: {stop.name or 'interrupted'}: PARTIAL, {demo.status()}",
-                  file=sys.stderr)  # fmt: skip
-            return stop.exit_code()
+        md, code = stop.run_partial(PROG, demo.run, demo.status, fatal=(StageFailed,))
+    if code is not None:
+        return code
     print()
     print(md)
     return 0

@@ -684,15 +684,9 @@ def main(argv: list[str] | None = None) -> int:
     a = parse_into(Args, p, argv)
     job = Experiment(a, given_fields(p, argv))
     with Interrupts() as stop:
-        try:
-            result = job.run()
-        except ValueError as exc:
-            print(f"{PROG}: {exc}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print(f"{PROG}: {stop.name or 'interrupted'}: PARTIAL, {job.status()}",
-                  file=sys.stderr)  # fmt: skip
-            return stop.exit_code()
+        result, code = stop.run_partial(PROG, job.run, job.status)
+    if code is not None:
+        return code
     print(table(result), end="")
     return 0
 
