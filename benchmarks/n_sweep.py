@@ -202,29 +202,29 @@ def _stubs():
     inline = dict(inline="always")
 
     @nb.njit(**inline)
-    def damped(b, i, x, det, uo, v, par, u, sv):  # the env's default: u = u^o - k q'
+    def damped(b, i, x, det, uo, v, par, u, sv, topo):  # the env's default: u = u^o - k q'
         for k in range(uo.shape[2]):
             u[b, i, k] = uo[b, i, k] - par[i, 0] * v[b, i, k]
         for c in range(sv.shape[2]):
             sv[b, i, c] = 0.0
 
     @nb.njit(**inline)
-    def no_measure(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
-                   d, tmp):  # fmt: skip
+    def no_measure(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, others,
+                   centres, d, tmp):  # fmt: skip
         pass
 
     @nb.njit(**inline)
-    def no_monitor(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel, p0,
-                   w0, a0):  # fmt: skip
+    def no_monitor(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, omin, topo,
+                   rel, p0, w0, a0):  # fmt: skip
         pass  # pd keeps the step's start: detection as at the step's start
 
     @nb.njit(**inline)
-    def no_obs(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel):
+    def no_obs(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel):
         pass
 
     @nb.njit(**inline)
     def no_info(b, q, q_meas, min_dist, Rdet, amin, r_star, both, at_goal, exceeded, r_cost, S,
-                reduce, stats, info, rel):  # fmt: skip
+                reduce, stats, info, topo, min_obs, omin, rel):  # fmt: skip
         pass
 
     return {"_control": damped, "measure_scene": no_measure, "_monitor_scene": no_monitor,
@@ -272,7 +272,7 @@ def phase_profile(core, acts: np.ndarray, steps: int, repeats: int, kernels: dic
         ptr = core.ptr
         t0 = time.perf_counter()
         for s in range(steps):
-            kernel(st, ptr, acts[s % cycle], sens, par, ctl, out, sc)
+            kernel(st, ptr, acts[s % cycle], sens, par, ctl, out, sc, core.topology)
             ptr = (ptr + core.substeps) % core.H
         return (time.perf_counter() - t0) / steps * 1e3
 

@@ -4,7 +4,8 @@
 
 Each line digests every observation, reward, done and info value of one run: PettingZoo
 episodes (plain, shielded, the paper's scenario, the adversary, noise + delay; and eight
-agents on the circle, plain, behind the law and behind the crowd rule) and SB3 VecEnv runs
+agents on the circle, plain, behind the law and behind the crowd rule; the pillars scenario
+with static obstacles behind the law, at N = 2 and 4) and SB3 VecEnv runs
 at 8 scenes (the serial kernel) and 128 (the parallel one), plain and shielded, under seeded
 random actions. It runs on the checkout it is in and on older layouts of the package too
 (it finds the shielded VecEnv either in shields or behind ``shield=True``; a checkout
@@ -111,7 +112,28 @@ RUNS = {
     "pettingzoo N=8 circle crowd": lambda: pettingzoo(
         "crowd", 8, n_agents=8, scenario="circle", R=7.0
     ),
+    "pettingzoo pillars shielded": lambda: obstacles(True, 9, scenario="pillars"),
+    "pettingzoo N=4 pillars+wall": lambda: obstacles(
+        True, 10, n_agents=4, scenario="pillars", R=7.0, obstacles=[((0.0, 6.0), 0.8)]
+    ),
 }
+
+
+def obstacles(shield: bool, seed: int, **kw) -> str:
+    """A scene with static obstacles (later checkouts; the digest covers the obstacle infos
+    too), or n/a on a checkout from before them."""
+    from colav_env import config
+
+    if "pillars" not in config.SCENARIOS:
+        return "n/a (no obstacles)"
+    global DIGESTED
+    saved = DIGESTED
+    DIGESTED = saved + ("obstacle_distance", "obstacle_min_distance")
+    try:
+        return pettingzoo(shield, seed, **kw)
+    finally:
+        DIGESTED = saved
+
 
 if __name__ == "__main__":
     for name, run in RUNS.items():

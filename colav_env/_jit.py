@@ -3,7 +3,7 @@
 numba keys a cached kernel by its file and qualified name, and checks only that file's time
 stamp: an edit to a function it calls in *another* file would leave the cached machine code
 stale. The kernels are split over several files by job (:mod:`colav_env.rng`,
-:mod:`colav_env.sensing_terms`, :mod:`colav_env.hold`, :mod:`colav_env.scenarios`,
+:mod:`colav_env.sensing_terms`, :mod:`colav_env.hold`, :mod:`colav_env.random_scene`,
 :mod:`colav_env.step`), so every cached kernel's name carries a digest of all of them
 (:data:`SOURCE_DIGEST`): editing any one recompiles them all, and nothing stale is served.
 
@@ -24,7 +24,7 @@ __all__ = ["SOURCE_DIGEST", "jit", "inline", "renamed", "file_digest"]
 _HERE = Path(__file__).resolve().parent
 #: the files whose compiled code the kernels inline into each other
 KERNEL_SOURCES = ("_jit.py", "numerics.py", "rng.py", "sensing_terms.py", "hold.py",
-                  "scenarios.py", "step.py")  # fmt: skip
+                  "random_scene.py", "step.py")  # fmt: skip
 
 
 def file_digest(*paths: str | Path) -> str:

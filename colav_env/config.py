@@ -15,17 +15,23 @@ from typing import Any
 import numpy as np
 
 from colav_env import paper
+from colav_env.scenarios import BUILTIN, Scenario, resolve
 from colav_env.sensing import check_model, paper_sensing
+from colav_env.topology import MAX_OBSTACLES, Obstacle, as_obstacles
 
 __all__ = ["AgentConfig", "RewardConfig", "EnvConfig", "SCENARIOS", "MAX_AGENTS", "make_config"]
 
-SCENARIOS = ("random", "paper", "circle")
+#: the built-in scenarios' names (``scenario=`` also takes a
+#: :class:`colav_env.scenarios.Scenario`)
+SCENARIOS = tuple(BUILTIN)
 #: K, the neighbour slots of an observation, when N > 2 and none is given (N = 2 keeps one,
 #: the paper's layout); fixed, so a shared policy trained at one N runs at any other
 DEFAULT_OBS_NEIGHBOURS = 4
 #: the random scenario's arena half-width at N = 2 [m]; for N > 2 the default grows as
 #: √(N/2) so the starts keep their density
 BASE_ARENA = 10.0
+#: K_o, the obstacle slots of an observation when none is given: min(K, this)
+DEFAULT_OBS_OBSTACLES = 4
 
 
 #: the longest delay history (substeps) a sensing model may need; beyond it the substep is
@@ -173,8 +179,10 @@ class EnvConfig:
     :param dt: policy step [s]
     :param substeps: physics substeps per policy step; the controller runs at each
     :param max_cycles: policy steps before truncation
-    :param scenario: ``"random"``, ``"paper"`` (Sec. V exactly; N = 2 only) or ``"circle"``
-        (N agents evenly on a circle, each bound for the antipodal point, at rest)
+    :param scenario: ``"random"``, ``"paper"`` (Sec. V exactly; N = 2 only), ``"circle"``
+        (N agents evenly on a circle, each bound for the antipodal point, at rest),
+        ``"pillars"`` (the circle swap through five static pillars) or a
+        :class:`colav_env.scenarios.Scenario` of your own
     :param start_min_distance: random scenario: minimum start (and goal) separation [m]
     :param goal_tolerance: distance to goal counting as arrived [m]
     :param speed_tolerance: speed below which an arrived agent counts as stopped [m/s]
@@ -185,6 +193,13 @@ class EnvConfig:
         takes 1 for two agents and :data:`DEFAULT_OBS_NEIGHBOURS` otherwise
     :param agent_id: end each observation with the agent's one-hot index (N numbers; its
         size then depends on N); ``None`` takes ``True`` for two agents, ``False`` otherwise
+    :param obstacles: static balls every agent must keep clear of
+        (:class:`colav_env.topology.Obstacle`, or ``(centre, radius)`` pairs); agents
+        measure them through their sensing models like any neighbour, and distances to
+        them are to their surface
+    :param obs_obstacles: K_o, the nearest detected obstacles an observation shows;
+        ``None`` takes min(K, 4) for K obstacles (0 without obstacles: the layout is
+        unchanged)
     """
 
     agents: tuple[AgentConfig, AgentConfig] = field(default_factory=_default_agents)
@@ -195,7 +210,7 @@ class EnvConfig:
     dt: float = paper.DT
     substeps: int = 10
     max_cycles: int = paper.HORIZON
-    scenario: str = "random"
+    scenario: str | Scenario = "random"
     start_min_distance: float = 6.0
     goal_tolerance: float = 0.5
     speed_tolerance: float = 0.5
@@ -203,8 +218,11 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     obs_neighbours: int | None = None
     agent_id: bool | None = None
+    obstacles: tuple[Obstacle, ...] = ()
+    obs_obstacles: int | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "obstacles", as_obstacles(self.obstacles))
         agents_in = tuple(self.agents) if isinstance(self.agents, (tuple, list)) else ()
         if len(agents_in) < 2 or not all(isinstance(a, AgentConfig) for a in agents_in):
             raise ValueError(f"agents must be two or more AgentConfig, got {self.agents!r}")
@@ -239,15 +257,6 @@ class EnvConfig:
             _positive(name, getattr(self, name))
         if self.r < self.r_star:
             raise ValueError(f"r = {self.r} must be >= r_star = {self.r_star}")
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"scenario must be one of {SCENARIOS}, got {self.scenario!r}")
-        if self.scenario == "paper" and N != 2:
-            raise ValueError(
-                f"scenario 'paper' is the paper's two-agent example (Sec. V); got {N} agents: "
-                "use scenario='circle' or 'random' for N agents"
-            )
-        if self.scenario == "circle" and self.n_dof < 2:
-            raise ValueError(f"scenario 'circle' needs n_dof >= 2, got n_dof={self.n_dof}")
         defaults = paper_sensing(self.n_dof)
         agents = tuple(
             a if a.sensing is not None else dataclasses.replace(a, sensing=defaults[i % 2])
@@ -269,10 +278,51 @@ class EnvConfig:
                     "far too short for its delay; use a larger dt or fewer substeps"
                 )
             a.sensing.n_uniform(self.n_dof)  # raises if a bias has the wrong dimension
+        scene = resolve(self.scenario)  # ValueError for an unknown name or a wrong object
+        scene.check(self)
+        try:
+            own = as_obstacles(list(scene.obstacles(self)))
+        except ValueError as exc:
+            raise ValueError(f"scenario {scene.name!r}: {exc}") from None
+        every = own + self.obstacles
+        if len(every) > MAX_OBSTACLES:
+            raise ValueError(f"{len(every)} obstacles exceed MAX_OBSTACLES = {MAX_OBSTACLES}")
+        object.__setattr__(self, "_scene", scene)
+        object.__setattr__(self, "_all_obstacles", every)
+        K = len(every)
+        if self.obs_obstacles is None:
+            object.__setattr__(self, "obs_obstacles", min(K, DEFAULT_OBS_OBSTACLES))
+        k_o = self.obs_obstacles
+        if isinstance(k_o, bool) or not isinstance(k_o, (int, np.integer)) or not 0 <= k_o <= K:
+            raise ValueError(
+                f"obs_obstacles must be an int in [0, {K}] (the number of obstacles), got {k_o!r}"
+            )
+        object.__setattr__(self, "obs_obstacles", int(k_o))
+        for o, ob in enumerate(every):
+            if ob.n_dof != self.n_dof:
+                raise ValueError(
+                    f"obstacle {o}'s centre {list(ob.centre)} has {ob.n_dof} coordinates; the "
+                    f"agents have n_dof = {self.n_dof}"
+                )
         if self.start_min_distance <= self.r_star:
             raise ValueError(
                 f"start_min_distance = {self.start_min_distance} must exceed r_star = {self.r_star}"
             )
+
+    @property
+    def scene(self) -> Scenario:
+        """The scenario as a :class:`colav_env.scenarios.Scenario` (a built-in's, by name)."""
+        return self._scene
+
+    @property
+    def scenario_name(self) -> str:
+        """The scenario's name (a built-in's, or a custom scenario's ``name``)."""
+        return self._scene.name
+
+    @property
+    def all_obstacles(self) -> tuple[Obstacle, ...]:
+        """Every static obstacle of the scene: the scenario's, then :attr:`obstacles`."""
+        return self._all_obstacles
 
     @property
     def n_agents(self) -> int:
@@ -346,6 +396,8 @@ def make_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
             for name in ("obs_neighbours", "agent_id"):  # the defaults of N
                 if getattr(base, name) == getattr(EnvConfig(), name):
                     overrides.setdefault(name, None)
+    if ("obstacles" in overrides or "scenario" in overrides) and "obs_obstacles" not in overrides:
+        overrides["obs_obstacles"] = None  # the default of the new obstacles
     pair = {k: overrides.pop(k) for k in _PAIR_FIELDS if k in overrides}
     if "reward" in overrides and isinstance(overrides["reward"], dict):
         overrides["reward"] = RewardConfig(**overrides["reward"])

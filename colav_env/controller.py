@@ -4,15 +4,18 @@ At every physics substep, for every scene b and agent i, the core calls the cont
 compiled ``control`` function (inlined into the step kernel,
 :func:`colav_env.step.kernels_for`)::
 
-    control(b, i, x, det, uo, v, par, u, sv)
+    control(b, i, x, det, uo, v, par, u, sv, topo)
 
 It reads and writes row ``[b, i]`` (or ``[b, m]``) of whole arrays, so the hot loop makes no
 array views:
 
 =========  =============  ====================================================================
-``x``      (B, M, n) in   ``x[b, m]``: agent i's *measured* relative position q_i − q̂_j of its
-                          m-th neighbour j [m] (M = N − 1; for two agents j = 1 − i)
-``det``    (B, M) in      1.0 where that neighbour is detected (true distance ≤ R_i)
+``x``      (B, M, n) in   ``x[b, m]``: agent i's *measured* relative position q_i − q̂_j of the
+                          entity j in its m-th neighbour slot [m] (M = N − 1 + K: the other
+                          agents, then the K static obstacles, whose q̂_j is the measured
+                          centre; for two agents and no obstacles j = 1 − i)
+``det``    (B, M) in      1.0 where that neighbour is detected (true distance ≤ R_i; an
+                          obstacle's: to its surface)
 ``uo``     (B, N, n) in   the objective control u^o_i = μ̄_i a / max(1, ‖a‖) [m/s²]
 ``v``      (B, N, n) in   the velocities q̇ [m/s]
 ``par``    (N, P) in      :attr:`Controller.params`; row i is agent i's
@@ -21,7 +24,16 @@ array views:
                           infos; ``sv[b, i, C:]`` in/out: Q = :attr:`Controller.memory`
                           numbers the controller keeps between substeps (e.g. a last
                           measurement), zeroed when the scene is reset
+``topo``   in             the neighbour table (:class:`colav_env.topology.Topology`):
+                          ``topo.others[i, m]`` the entity in slot m (agent j < N, obstacle
+                          N + o), ``topo.kind[i, m]`` :data:`~colav_env.topology.AGENT` or
+                          :data:`~colav_env.topology.OBSTACLE`, ``topo.radius[i, m]`` its
+                          radius ρ (0 for an agent)
 =========  =============  ====================================================================
+
+The controller sees measurements and the table, never the true state of another entity.
+A control function written for the first interface (nine arguments, no ``topo``) still
+runs: the step calls it through an adapter (:func:`colav_env.step.kernels_for`).
 It must be a ``numba.njit`` function (decorate it with :data:`control_function`, which
 inlines it so the step stays as fast as the built-in one) that reads nothing else and
 allocates nothing. The core reduces each ``sv`` entry over the step's substeps
@@ -70,7 +82,7 @@ def control_function(func):
 
 
 @control_function
-def damped(b, i, x, det, uo, v, par, u, sv):
+def damped(b, i, x, det, uo, v, par, u, sv, topo):
     """Eq. (2) with u^a ≡ 0: ``u = u^o − k_i q̇_i`` with ``par[i] = [k_i]`` (no infos)."""
     for k in range(uo.shape[2]):
         u[b, i, k] = uo[b, i, k] - par[i, 0] * v[b, i, k]
@@ -80,7 +92,7 @@ def damped(b, i, x, det, uo, v, par, u, sv):
 class Controller:
     """A compiled per-substep controller and what the env shows of it.
 
-    :param control: the compiled ``control(b, i, x, det, uo, v, par, u, sv)`` (module
+    :param control: the compiled ``control(b, i, x, det, uo, v, par, u, sv, topo)`` (module
         docstring)
     :param params: (N, P) float parameters, row i for agent i
     :param info_keys: names of the C infos the controller reports (beside

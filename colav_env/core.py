@@ -33,17 +33,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from colav_env import paper
 from colav_env.config import EnvConfig
 from colav_env.controller import Controller, damped_controller
+from colav_env.random_scene import reset_random_kernel
 from colav_env.rng import draw_uniforms, seed_states
-from colav_env.scenarios import reset_random_kernel
+from colav_env.scenarios import RandomCrossing, ScenarioContext, circle_points, circle_radius
 from colav_env.sensing import NotCompilable, SensingContext, compile_sensing, pack_terms
-from colav_env.sensing_terms import measure_kernel, neighbour
+from colav_env.sensing_terms import measure_kernel
 from colav_env.step import (
     BASE_INFO,
     BOUND_RTOL,
     DIAG_COLUMNS,
+    N_BASE,
+    OBSTACLE_INFO,
     Control,
     Out,
     Params,
@@ -57,6 +59,7 @@ from colav_env.step import (
     reset_info_rows,
     scratch,
 )
+from colav_env.topology import Topology, topology
 
 __all__ = ["BatchedCore", "StepOutput", "obs_dim", "MAX_COORDINATE"]
 
@@ -64,13 +67,17 @@ __all__ = ["BatchedCore", "StepOutput", "obs_dim", "MAX_COORDINATE"]
 MAX_COORDINATE = 1e9
 #: from this many scenes on, a step runs over numba's thread pool
 PARALLEL_FROM = 64
+#: rounds of redrawing a random scenario's scenes whose starts or goals hit an obstacle
+_OBSTACLE_REDRAWS = 200
 
 
-def obs_dim(n: int, n_agents: int, k_obs: int = 1, agent_id: bool = True) -> int:
+def obs_dim(n: int, n_agents: int, k_obs: int = 1, agent_id: bool = True, k_obst: int = 0) -> int:
     """Observation length for n DOF: goal-relative position and velocity (n each), the
-    measured relative positions of the K = ``k_obs`` nearest detected neighbours (n each)
-    and their K detection flags, and with ``agent_id`` an N-way agent one-hot."""
-    return 2 * n + k_obs * (n + 1) + (n_agents if agent_id else 0)
+    measured relative positions of the K = ``k_obs`` nearest detected other agents (n each)
+    and their K detection flags, with ``agent_id`` an N-way agent one-hot, and the K_o =
+    ``k_obst`` nearest detected obstacles' measured relative centres (n each), radii and
+    flags."""
+    return 2 * n + k_obs * (n + 1) + (n_agents if agent_id else 0) + k_obst * (n + 2)
 
 
 @dataclass
@@ -101,11 +108,19 @@ class BatchedCore:
         self.config = config
         self.B = B = int(n_scenes)
         self.N = N = config.n_agents
-        self.M = M = N - 1  # neighbours per agent
         self.n = n = config.n_dof
+        #: the static obstacles (:class:`colav_env.topology.Obstacle`) and their number K
+        self.obstacles = config.all_obstacles
+        #: the scenario (:class:`colav_env.scenarios.Scenario`)
+        self.scene = config.scene
+        self.K = K = len(self.obstacles)
+        #: the neighbour table (:class:`colav_env.topology.Topology`), built once
+        self.topology: Topology = topology(N, self.obstacles, n)
+        self.M = M = N - 1 + K  # neighbour slots per agent: the other agents, the obstacles
         self.k_obs = config.obs_neighbours
+        self.k_obst = config.obs_obstacles
         self.agent_id = config.agent_id
-        self.obs_dim = obs_dim(n, N, self.k_obs, self.agent_id)
+        self.obs_dim = obs_dim(n, N, self.k_obs, self.agent_id, self.k_obst)
         #: the zero-order hold (physics substep) dt / substeps [s]
         self.hold = config.hold
         self.substeps = config.substeps
@@ -125,13 +140,15 @@ class BatchedCore:
         self.goal = np.zeros((B, N, n))
         self.hist = np.zeros((B, self.H, N, n))  # scene-major: contiguous per scene
         self.ptr = 0
-        #: agent i's measurement of its m-th neighbour's position (B, N, M, n)
-        #: (:func:`colav_env.sensing_terms.neighbour`)
+        #: agent i's measurement of the entity in its m-th neighbour slot (B, N, M, n)
+        #: (:attr:`topology`)
         self.q_meas = np.zeros((B, N, M, n))
         self.err_norm = np.zeros((B, N, M))  # ‖d_ij‖ of the latest measurements
         self.t = np.zeros(B, dtype=np.int64)  # policy steps since reset
-        #: each agent's exact smallest distance to any neighbour this episode (B, N)
+        #: each agent's exact smallest distance to any other agent this episode (B, N)
         self.min_dist = np.full((B, N), np.finfo(float).max)  # finite (the kernels assume it)
+        #: and to any obstacle's surface (B, N); 1e300 without obstacles
+        self.min_obs = np.full((B, N), 1e300)
         self.rng_state = seed_states([None] * B)
         try:
             progs = [compile_sensing(m, n, self.hold) for m in self.models]
@@ -179,20 +196,24 @@ class BatchedCore:
             self.mu_bar, self.R, self._w, int(self.substeps), float(self.hold), float(self.r_star),
             float(self.r), float(cfg.goal_tolerance), float(cfg.speed_tolerance),
             bool(cfg.terminate_on_success), int(cfg.max_cycles), int(self.k_obs),
-            bool(self.agent_id),
+            bool(self.agent_id), int(self.k_obst),
         )  # fmt: skip
         self._out = Out(
             np.zeros((B, N, self.obs_dim), dtype=np.float32), np.zeros((B, N)),
             np.zeros(B, dtype=np.bool_), np.zeros(B, dtype=np.bool_),
-            np.zeros((B, N, len(BASE_INFO) + C)), self.diagnostics,
+            np.zeros((B, N, N_BASE + C)), self.diagnostics,
         )  # fmt: skip
-        self._sc = scratch(B, N, n, C, controller.memory)
+        self._sc = scratch(B, N, n, C, controller.memory, self.M)
+        keys = BASE_INFO + (OBSTACLE_INFO if self.K else ())
+        cols = list(range(len(keys))) if self.K else list(range(len(BASE_INFO)))
+        cols += [N_BASE + c for c in range(C)]
+        self._info_columns = tuple(zip(keys + controller.info_keys, cols, strict=True))
 
     @property
     def info_keys(self) -> tuple[str, ...]:
-        """The info keys of every step: :data:`colav_env.step.BASE_INFO` and the
-        controller's."""
-        return BASE_INFO + self.controller.info_keys
+        """The info keys of every step: :data:`colav_env.step.BASE_INFO`, with obstacles
+        :data:`colav_env.step.OBSTACLE_INFO`, and the controller's."""
+        return tuple(k for k, _ in self._info_columns)
 
     @property
     def r(self) -> float:
@@ -213,27 +234,34 @@ class BatchedCore:
         q, v = self.q[idx], self.v[idx]
         hist_ptr = self.ptr
         off = 0
+        others, N = self.topology.others, self.N
         for i, model in enumerate(self.models):
             k_u = self.n_uniform[i]
             for m in range(self.M):
-                j = neighbour(i, m)
+                j = int(others[i, m])
+                if j < N:
+                    q_j, v_j = q[:, j], v[:, j]
+                    past = lambda k, j=j: self.hist[idx, (hist_ptr - k) % self.H, j]  # noqa: E731
+                else:  # an obstacle: its centre, at rest, at every past instant too
+                    q_j = np.broadcast_to(self.topology.centres[j - N], q[:, i].shape).copy()
+                    v_j = np.zeros_like(q_j)
+                    past = lambda k, q_j=q_j: q_j.copy()  # noqa: E731
                 ctx = SensingContext(
                     q_self=q[:, i],
                     v_self=v[:, i],
-                    q_other=q[:, j],
-                    v_other=v[:, j],
-                    past_other=lambda k, j=j: self.hist[idx, (hist_ptr - k) % self.H, j],
+                    q_other=q_j,
+                    v_other=v_j,
+                    past_other=past,
                     uniform=uniforms[:, off : off + k_u],
                     h=self.hold,
                 )
                 off += k_u
                 d = np.asarray(model.error(ctx), dtype=float)
-                if d.shape != q[:, j].shape:
+                if d.shape != q_j.shape:
                     raise ValueError(
-                        f"sensing model of agent_{i} returned shape {d.shape}, expected "
-                        f"{q[:, j].shape}"
+                        f"sensing model of agent_{i} returned shape {d.shape}, expected {q_j.shape}"
                     )
-                self.q_meas[idx, i, m] = q[:, j] + d
+                self.q_meas[idx, i, m] = q_j + d
                 self.err_norm[idx, i, m] = np.linalg.norm(d, axis=-1)
 
     def _draw(self, scenes: Sequence[int], rows: int) -> np.ndarray:
@@ -258,39 +286,118 @@ class BatchedCore:
         """
         L = self.config.arena
         clearance = self._start_clearance()
-        failed = reset_random_kernel(
-            np.asarray(scenes, dtype=np.int64), self.rng_state, L, clearance, q, goal, 12_800
+        todo = np.asarray(scenes, dtype=np.int64)
+        for _ in range(_OBSTACLE_REDRAWS if self.K else 1):
+            failed = reset_random_kernel(todo, self.rng_state, L, clearance, q, goal, 12_800)
+            if failed >= 0:
+                raise RuntimeError(
+                    f"could not draw a random scenario with starts and goals {clearance} m "
+                    f"apart in an arena of half-width {L} m; enlarge `arena` or lower "
+                    "`start_min_distance`"
+                )
+            if not self.K:
+                return
+            # with obstacles: redraw, from the same streams, the scenes whose starts lie
+            # within the start clearance of an obstacle's surface or whose goals within r
+            bad = [b for b in todo if self._obstacle_problem(q[b], goal[b]) is not None]
+            if not bad:
+                return
+            todo = np.asarray(bad, dtype=np.int64)
+        raise RuntimeError(
+            f"could not draw a random scenario clear of the {self.K} obstacles in "
+            f"{_OBSTACLE_REDRAWS} rounds (scene {int(todo[0])}: "
+            f"{self._obstacle_problem(q[todo[0]], goal[todo[0]])}); enlarge `arena`"
         )
-        if failed >= 0:
-            raise RuntimeError(
-                f"could not draw a random scenario with starts and goals {clearance} m apart "
-                f"in an arena of half-width {L} m; enlarge `arena` or lower "
-                "`start_min_distance`"
-            )
+
+    def _obstacle_problem(self, q0: np.ndarray, g0: np.ndarray) -> str | None:
+        """Why starts q0 or goals g0 (N, n) are too close to an obstacle, or ``None``: a
+        start's distance to a surface must exceed the start clearance (a shield's max r̄_i,
+        at least r*), a goal's the ``cost`` radius r (else no agent could arrive safely)."""
+        if not self.K:
+            return None
+        c = self.topology.centres[: self.K]
+        rho = np.array([o.radius for o in self.obstacles])
+        for what, pts, need in (("start", q0, self._obstacle_clearance()), ("goal", g0, self.r)):
+            gap = np.linalg.norm(pts[:, None] - c[None], axis=-1) - rho[None]  # (N, K)
+            i, o = np.unravel_index(int(np.argmin(gap)), gap.shape)
+            if not gap[i, o] > need:
+                return (
+                    f"agent_{i}'s {what} {np.round(pts[i], 4).tolist()} is {gap[i, o]:.4g} m from "
+                    f"obstacle {o}'s surface (centre {list(self.obstacles[o].centre)}, radius "
+                    f"{rho[o]:g} m); it must be > {need:.4g} m"
+                    + (
+                        " (the conflict region: max r_bar_i)"
+                        if what == "start" and self.start_clearance is not None
+                        else ""
+                    )  # fmt: skip
+                )
+        return None
+
+    def _obstacle_clearance(self) -> float:
+        """A start's distance to an obstacle's surface must exceed this [m]: the
+        controller's start clearance (a shield's max r̄_i) or r*."""
+        return self.r_star if self.start_clearance is None else self.start_clearance
 
     def _start_clearance(self) -> float:
         c = self.config.start_min_distance
         return c if self.start_clearance is None else max(c, self.start_clearance)
 
+    def scenario_context(self) -> ScenarioContext:
+        """What the scenario knows of this env (:class:`colav_env.scenarios.ScenarioContext`)."""
+        cfg = self.config
+        return ScenarioContext(self.N, self.n, cfg.arena, self._start_clearance(),
+                               self._obstacle_clearance(), self.obstacles, cfg)  # fmt: skip
+
     def circle_radius(self) -> float:
-        """Radius [m] of the ``"circle"`` scenario: ``config.arena``, or more so that
-        neighbours on the circle (chord 2ρ sin(π/N)) start 10% farther apart than the start
-        clearance."""
-        need = 1.1 * self._start_clearance() / (2.0 * np.sin(np.pi / self.N))
-        return float(max(self.config.arena, need))
+        """Radius [m] of the circle scenarios: ``config.arena``, or more so that neighbours
+        on the circle (chord 2ρ sin(π/N)) start 10% farther apart than the start clearance."""
+        return circle_radius(self.scenario_context())
 
-    def _circle(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """The ``"circle"`` start of scene b: N agents evenly spaced on a circle (a random
-        rotation of the formation drawn from the scene's stream), goals antipodal."""
-        n, N = self.n, self.N
-        phase = 2.0 * np.pi * float(draw_uniforms(self.rng_state, np.array([b]), 1, 1)[0, 0, 0])
-        ang = phase + 2.0 * np.pi * np.arange(N) / N
-        q0 = np.zeros((N, n))
-        q0[:, 0], q0[:, 1] = np.cos(ang), np.sin(ang)
-        q0 *= self.circle_radius()
-        return q0, -q0
+    def scene_extent(self) -> float:
+        """Half-width [m] of the cube holding every start and goal of the scenario."""
+        return float(self.scene.extent(self.scenario_context()))
 
-    def _check_start(self, q0: np.ndarray, v0: np.ndarray, what: str) -> None:
+    def _scene_start(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Scene b's starts and goals from the scenario, every draw from the scene's own
+        stream: the circle formations' phase is one U[0, 1) draw; another scenario gets a
+        ``numpy.random.Generator`` seeded from two."""
+        ctx = self.scenario_context()
+        scene, name = self.scene, self.scene.name
+        if getattr(scene, "_phase_draw", False):
+            u = float(draw_uniforms(self.rng_state, np.array([b]), 1, 1)[0, 0, 0])
+            return circle_points(ctx, u)
+        if getattr(scene, "_no_draw", False):  # a fixed scene (the paper's) draws nothing
+            out = scene.reset(ctx, None)
+        else:
+            words = draw_uniforms(self.rng_state, np.array([b]), 1, 2)[0, 0]
+            out = scene.reset(ctx, np.random.default_rng([int(w * 2.0**53) for w in words]))
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise ValueError(
+                f"scenario {name!r}: reset must return (starts, goals), got {type(out).__name__}"
+            )
+        shaped = []
+        for what, raw in zip(("starts", "goals"), out, strict=True):
+            arr = np.asarray(raw)
+            if arr.dtype.kind not in "iuf" or arr.shape != (self.N, self.n):
+                raise ValueError(
+                    f"scenario {name!r}: reset's {what} must be real numbers of shape "
+                    f"({self.N}, {self.n}), got {arr.dtype} {arr.shape}"
+                )
+            arr = arr.astype(float)
+            if not np.isfinite(arr).all():
+                raise ValueError(
+                    f"scenario {name!r}: reset's {what} are not finite: {arr.tolist()}"
+                )
+            reach = self.scene_extent()
+            if np.abs(arr).max() > reach:
+                raise ValueError(
+                    f"scenario {name!r}: reset's {what} leave its extent +-{reach:g} m "
+                    f"(Scenario.extent): {arr.tolist()}"
+                )
+            shaped.append(arr)
+        return shaped[0], shaped[1]
+
+    def _check_start(self, q0: np.ndarray, v0: np.ndarray, g0: np.ndarray, what: str) -> None:
         iu, ju = np.triu_indices(self.N, 1)
         pair = np.linalg.norm(q0[iu] - q0[ju], axis=-1)
         worst = int(np.argmin(pair))
@@ -306,6 +413,9 @@ class BatchedCore:
             raise ValueError(
                 f"{what}: {which}initial distance {dist:.4g} m <= r_star = {self.r_star}"
             )
+        problem = self._obstacle_problem(q0, g0)
+        if problem is not None:
+            raise ValueError(f"{what}: {problem}")
         speed = np.linalg.norm(v0, axis=-1)
         for i in range(self.N):
             if not speed[i] <= self.eta[i]:
@@ -333,31 +443,29 @@ class BatchedCore:
                 )
         fixed = bool(options) and bool({"q", "v", "goal"} & set(options))
         idx = np.asarray(scenes, dtype=np.int64)
-        if self.config.scenario == "random" and not fixed:  # the common case, vectorized
+        random = isinstance(self.scene, RandomCrossing)
+        if random and not fixed:  # the common case, vectorized
             self._draw_random_scenarios(idx, self.q, self.goal)
             self.v[idx] = 0.0
         else:  # build and check every start first, so a bad one changes nothing
             saved_rng = self.rng_state[idx].copy()
             q_new, g_new = self.q.copy(), self.goal.copy()
             try:
-                if self.config.scenario == "random":
+                if random:
                     self._draw_random_scenarios(idx, q_new, g_new)
                 staged = []
                 for b in scenes:
-                    if self.config.scenario == "paper":
-                        q0 = np.array([np.full(n, -paper.START), np.full(n, paper.START)])
-                        g0 = q0[::-1].copy()
-                    elif self.config.scenario == "circle":
-                        q0, g0 = self._circle(b)
-                    else:
+                    if random:
                         q0, g0 = q_new[b].copy(), g_new[b].copy()
+                    else:
+                        q0, g0 = self._scene_start(b)
                     v0 = np.zeros((self.N, n))
                     if fixed:
                         q0 = self._option(options, "q", q0)
                         v0 = self._option(options, "v", v0)
                         g0 = self._option(options, "goal", g0)
-                    what = "reset options" if fixed else f"scenario {self.config.scenario!r}"
-                    self._check_start(q0, v0, what)
+                    what = "reset options" if fixed else f"scenario {self.scene.name!r}"
+                    self._check_start(q0, v0, g0, what)
                     staged.append((b, q0, v0, g0))
             except ValueError:
                 self.rng_state[idx] = saved_rng
@@ -371,11 +479,18 @@ class BatchedCore:
         gap = np.linalg.norm(qi[:, :, None] - qi[:, None], axis=-1)  # (len, N, N)
         gap[:, np.arange(self.N), np.arange(self.N)] = np.finfo(float).max
         self.min_dist[idx] = gap.min(axis=-1)
+        self.min_obs[idx] = 1e300
+        if self.K:
+            c = self.topology.centres[: self.K]
+            rho = np.array([o.radius for o in self.obstacles])
+            surf = np.linalg.norm(qi[:, :, None] - c[None, None], axis=-1) - rho  # (len, N, K)
+            self.min_obs[idx] = surf.min(axis=-1)
         if self._terms is not None and self.use_kernels:
             types, coef, kdel, fpar = self._terms
             measure_kernel(
                 np.asarray(scenes, dtype=np.int64), self.q, self.v, self.hist, self.ptr, types,
                 coef, kdel, fpar, self.rng_state, self.q_meas, self.err_norm,
+                self.topology.others, self.topology.centres,
             )  # fmt: skip
         else:
             u = self._draw(scenes, 1)[0]
@@ -408,19 +523,29 @@ class BatchedCore:
         return self.min_dist.min(axis=1)
 
     def neighbours(self) -> np.ndarray:
-        """(N, M) int: the agent in each neighbour slot (the layout of :attr:`q_meas`)."""
-        return np.array([[neighbour(i, m) for m in range(self.M)] for i in range(self.N)])
+        """(N, M) int: the entity in each neighbour slot (the layout of :attr:`q_meas`): an
+        agent's index, or N + o for obstacle o (:attr:`topology`)."""
+        return np.array(self.topology.others[:, : self.M])
+
+    def entity_positions(self) -> np.ndarray:
+        """(B, N + K, n): every agent's position, then every obstacle's centre."""
+        c = np.broadcast_to(self.topology.centres[: self.K], (self.B, self.K, self.n))
+        return np.concatenate([self.q, c], axis=1)
+
+    def slot_distances(self) -> np.ndarray:
+        """(B, N, M) each agent's true distance to the entity in each of its slots (an
+        obstacle's: to its surface)."""
+        pos = self.entity_positions()[:, self.neighbours()]  # (B, N, M, n)
+        return np.linalg.norm(self.q[:, :, None] - pos, axis=-1) - self.topology.radius[:, : self.M]
 
     def detected(self) -> np.ndarray:
-        """(B, N, M) bool: agent i detects its m-th neighbour j when their true distance is
-        ≤ R_i."""
-        nb = self.neighbours()
-        dist = np.linalg.norm(self.q[:, :, None] - self.q[:, nb], axis=-1)
-        return dist <= self.R[None, :, None]
+        """(B, N, M) bool: agent i detects the entity in its m-th slot when their true
+        distance (an obstacle's: to its surface) is ≤ R_i."""
+        return self.slot_distances() <= self.R[None, :, None]
 
     def _state(self) -> State:
         return State(self.q, self.v, self.goal, self.hist, self.q_meas, self.err_norm, self.t,
-                       self.min_dist, self.rng_state)  # fmt: skip
+                     self.min_dist, self.rng_state, self.min_obs)  # fmt: skip
 
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every scene one policy step under ``actions`` (B, N, n) in [-1, 1].
@@ -431,18 +556,21 @@ class BatchedCore:
         st, sens = self._state(), self._sens
         if self._terms is not None and self.use_kernels:
             kernel = self._kernels.parallel if self.B >= PARALLEL_FROM else self._kernels.serial
-            kernel(st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc)
+            kernel(st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc,
+                   self.topology)  # fmt: skip
             self.ptr = (self.ptr + self.substeps) % self.H
             return self._outputs()
         # a sensing model in Python: the same pieces, its measurement taken in between
-        begin_rows(st, actions, self._par, self._ctl, self._out, self._sc)
+        topo = self.topology
+        begin_rows(st, actions, self._par, self._ctl, self._out, self._sc, topo)
         U = self._draw(range(self.B), self.substeps)
         for s in range(self.substeps):
             self.ptr = (self.ptr + 1) % self.H
-            self._kernels.control_rows(self.ptr, st, self._par, self._ctl, self._out, self._sc)
+            self._kernels.control_rows(self.ptr, st, self._par, self._ctl, self._out, self._sc,
+                                       topo)  # fmt: skip
             self._measure(slice(None), U[s])
-            monitor_rows(st, sens, self._par, self._out, self._sc)
-        finish_rows(st, actions, self._par, self._ctl, self._out, self._sc)
+            monitor_rows(st, sens, self._par, self._out, self._sc, topo)
+        finish_rows(st, actions, self._par, self._ctl, self._out, self._sc, topo)
         return self._outputs()
 
     def _outputs(self) -> StepOutput:
@@ -473,7 +601,7 @@ class BatchedCore:
                 RuntimeWarning,
                 stacklevel=4,
             )
-        info = {k: info_arr[:, :, c] for c, k in enumerate(self.info_keys)}
+        info = {k: info_arr[:, :, c] for k, c in self._info_columns}
         return StepOutput(
             out.obs.copy(), out.reward.copy(), out.terminated.copy(), out.truncated.copy(), info
         )
@@ -483,15 +611,15 @@ class BatchedCore:
         """Info arrays for freshly reset scenes: same keys and shapes as :meth:`step`'s,
         written by the step's own info writer (:func:`colav_env.step.reset_info_rows`)."""
         info = np.empty(self._out.info.shape)
-        reset_info_rows(self._state(), self._sens, self._par, self._ctl, self._sc, info)
-        return {k: info[:, :, c] for c, k in enumerate(self.info_keys)}
+        reset_info_rows(self._state(), self._sens, self._par, self._ctl, self._sc, info,
+                        self.topology)  # fmt: skip
+        return {k: info[:, :, c] for k, c in self._info_columns}
 
     def observations(self) -> np.ndarray:
         """(B, N, obs_dim) float32; the layout is documented on the PettingZoo env."""
         obs = np.empty((self.B, self.N, self.obs_dim), dtype=np.float32)
-        observations_rows(
-            self.q, self.v, self.goal, self.q_meas, self.R, self.k_obs, self.agent_id, obs
-        )
+        observations_rows(self.q, self.v, self.goal, self.q_meas, self.R, self.k_obs,
+                          self.agent_id, obs, self.topology, self.k_obst)  # fmt: skip
         return obs
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -503,7 +631,7 @@ class BatchedCore:
         discrete bound holds because k_i h ≤ 1). 1% slack absorbs float32 rounding.
         """
         cfg, n, K = self.config, self.n, self.k_obs
-        reach = cfg.arena if cfg.scenario != "circle" else self.circle_radius()
+        reach = self.scene_extent()
         span = 2 * max(reach, 8.0) * np.sqrt(n)
         travel = float(self.eta.max()) * cfg.dt * cfg.max_cycles
         high = np.empty(self.obs_dim, dtype=np.float32)
@@ -514,6 +642,13 @@ class BatchedCore:
         high[flags:] = 1.0
         low = -high
         low[flags:] = 0.0
+        if self.k_obst:  # measured centres within R_i + ρ + Δ_i, radii within the largest
+            Ko, base = self.k_obst, self.obs_dim - self.k_obst * (n + 2)
+            rho = max(o.radius for o in self.obstacles)
+            high[base : base + Ko * n] = 1.01 * float(np.max(self.R + self.delta) + rho)
+            low[base : base + Ko * n] = -high[base : base + Ko * n]
+            high[base + Ko * n : base + Ko * (n + 1)] = 1.01 * rho
+            low[base + Ko * n :] = 0.0
         return low, high
 
     def state(self) -> np.ndarray:

@@ -90,6 +90,8 @@ _RED = (214, 39, 40)
 _GRID_STEP_M = 2.0  # grid spacing [m]; doubled until lines are >= _GRID_MIN_PX apart
 _GRID_MIN_PX = 8.0
 _R_STAR_ALPHA = 0.35  # opacity of the antitarget disc
+_OBSTACLE = (110, 110, 120)  # static obstacles: filled grey discs
+_OBSTACLE_ALPHA = 0.55
 _COLLISION_TINT = 0.18  # opacity of the red wash over a collided frame
 _DASH_PERIOD_PX = 14.0  # dash + gap length along a Detection circle [px]
 _DASH_DUTY = 0.55  # fraction of a period that is drawn
@@ -152,6 +154,8 @@ class RenderScene:
     :param extent: (xmin, xmax, ymin, ymax) [m] of the world window drawn.
     :param time: simulation time [s], shown as text.
     :param collided: when true the frame is tinted red and outlined in red.
+    :param obstacles: (K, n + 1) static obstacles, each its centre then its radius [m]
+        (filled grey discs), or None.
     """
 
     positions: np.ndarray
@@ -165,6 +169,7 @@ class RenderScene:
     extent: tuple[float, float, float, float]
     time: float
     collided: bool
+    obstacles: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         pos = _as_array("positions", self.positions, (None, None), "(N, n)")
@@ -229,6 +234,13 @@ class RenderScene:
             raise ValueError(f"RenderScene.time must be finite [s], got {t}")
         put("time", t)
         put("collided", bool(self.collided))
+        if self.obstacles is not None:
+            obst = _as_array("obstacles", self.obstacles, (None, n_dof + 1),
+                             f"(K, n + 1) = (K, {n_dof + 1})")  # fmt: skip
+            _check_finite("obstacles", obst)
+            if not np.all(obst[:, -1] > 0.0):
+                raise ValueError(f"RenderScene.obstacles radii must be > 0 [m], got {obst[:, -1]}")
+            put("obstacles", obst)
 
     @property
     def n_agents(self) -> int:
@@ -452,6 +464,10 @@ def render_rgb(scene: RenderScene, *, width: int = 600, height: int = 600) -> np
     pos = frame.px(_plane(scene.positions))
     colors = [AGENT_COLORS[i % len(AGENT_COLORS)] for i in range(scene.n_agents)]
     arr = np.asarray(plot, dtype=np.float64).copy()
+    if scene.obstacles is not None:
+        centres = frame.px(_plane(scene.obstacles[:, :-1]))
+        for c, rho in zip(centres, scene.obstacles[:, -1], strict=True):
+            _blend_disc(arr, c, rho * scale, _OBSTACLE, _OBSTACLE_ALPHA)
     for i in range(scene.n_agents):
         _blend_disc(arr, pos[i], scene.r_star * scale, colors[i], _R_STAR_ALPHA)
     plot = Image.fromarray(np.round(arr).astype(np.uint8), "RGB")
@@ -875,8 +891,11 @@ def scene_of(core, b: int = 0, *, trail, regions=None, collided: bool = False) -
     :param collided: tint the frame as a collision
     """
     cfg = core.config
-    reach = max(cfg.arena if cfg.scenario != "circle" else core.circle_radius(), 8.0) + 2.0
+    reach = max(core.scene_extent(), 8.0) + 2.0
     r, r_bar = regions if regions is not None else (None, None)
+    obstacles = None
+    if core.K:
+        obstacles = np.array([[*o.centre, o.radius] for o in core.obstacles])
     return RenderScene(
         positions=core.q[b].copy(),
         goals=core.goal[b].copy(),
@@ -889,4 +908,5 @@ def scene_of(core, b: int = 0, *, trail, regions=None, collided: bool = False) -
         extent=(-reach, reach, -reach, reach),
         time=float(core.t[b]) * cfg.dt,
         collided=collided,
+        obstacles=obstacles,
     )

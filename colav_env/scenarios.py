@@ -1,78 +1,255 @@
-"""The random crossing scenario, drawn in compiled code from each scene's own stream."""
+"""Scenarios: where the agents start and go, and the static obstacles of a scene.
+
+:class:`Scenario` is the API (subclass it, pass an instance as ``scenario=``); the built-ins
+are written on it: ``"random"`` (:class:`RandomCrossing`, drawn in compiled code from each
+scene's own stream, :func:`colav_env.random_scene.reset_random_kernel`), ``"paper"``
+(:class:`PaperScenario`), ``"circle"`` (:class:`Circle`) and ``"pillars"``
+(:class:`Pillars`, the circle swap through static pillars).
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from colav_env._jit import jit
-from colav_env.numerics import norm_plain
-from colav_env.rng import next_uniform, normal_pair
+from colav_env import paper
+from colav_env.random_scene import reset_random_kernel
+from colav_env.topology import Obstacle
 
-__all__ = ["reset_random_kernel"]
+__all__ = [
+    "reset_random_kernel",
+    "Scenario",
+    "ScenarioContext",
+    "RandomCrossing",
+    "PaperScenario",
+    "Circle",
+    "Pillars",
+    "BUILTIN",
+    "resolve",
+    "circle_radius",
+]
 
 
-@jit
-def reset_random_kernel(scenes, state, L, clearance, q, goal, attempts):
-    """Random crossing scenario for each listed scene; returns the first scene that failed
-    to find a valid draw within ``attempts`` candidates, or -1.
+# ---------------------------------------------------------------------- the scenario API
+@dataclass(frozen=True)
+class ScenarioContext:
+    """What a scenario's :meth:`Scenario.reset` knows of the env it draws a scene for.
 
-    Each agent's path is a line through a crossing point c uniform in [-L/2, L/2]^n, in a
-    uniform random direction; start and goal lie 0.4–0.9 L before and after c. A candidate
-    is accepted when starts and goals lie in [-L, L]^n and are more than ``clearance``
-    apart.
+    :param n_agents: N
+    :param n_dof: n
+    :param arena: the config's ``arena`` half-width [m]
+    :param clearance: starts (and goals) must be farther apart than this [m]: the config's
+        ``start_min_distance`` or, behind a shield, its largest conflict radius if larger
+    :param obstacle_clearance: a start's distance to an obstacle's surface must exceed this
+        [m] (a goal's: the ``cost`` radius r)
+    :param obstacles: every obstacle of the scene (the scenario's and the config's)
+    :param config: the whole :class:`colav_env.EnvConfig`
     """
-    N, n = q.shape[1], q.shape[2]
-    c = np.empty(n)
-    dirs = np.empty((N, n))
-    st = np.empty((N, n))
-    gl = np.empty((N, n))
-    for col in range(scenes.shape[0]):
-        b = scenes[col]
-        ok = False
-        for _ in range(attempts):
-            for k in range(n):
-                c[k] = -L / 2 + L * next_uniform(state, b)
-            for a in range(N):
-                k = 0
-                while k < n:
-                    z0, z1 = normal_pair(state, b)
-                    dirs[a, k] = z0
-                    if k + 1 < n:
-                        dirs[a, k + 1] = z1
-                    k += 2
-                nrm = max(norm_plain(dirs[a], n), 1e-12)
-                s = (0.4 + 0.5 * next_uniform(state, b)) * L
-                g = (0.4 + 0.5 * next_uniform(state, b)) * L
-                for k in range(n):
-                    u = dirs[a, k] / nrm
-                    st[a, k] = c[k] - s * u
-                    gl[a, k] = c[k] + g * u
-            inside = True
-            for a in range(N):
-                for k in range(n):
-                    if abs(st[a, k]) > L or abs(gl[a, k]) > L:
-                        inside = False
-            if not inside:
-                continue
-            apart = True
-            for a in range(N):
-                for e in range(a + 1, N):
-                    ds = 0.0
-                    dg = 0.0
-                    for k in range(n):
-                        ds += (st[a, k] - st[e, k]) ** 2
-                        dg += (gl[a, k] - gl[e, k]) ** 2
-                    if not (math.sqrt(ds) > clearance and math.sqrt(dg) > clearance):
-                        apart = False
-            if apart:
-                ok = True
-                break
-        if not ok:
-            return b
-        for a in range(N):
-            for k in range(n):
-                q[b, a, k] = st[a, k]
-                goal[b, a, k] = gl[a, k]
-    return -1
+
+    n_agents: int
+    n_dof: int
+    arena: float
+    clearance: float
+    obstacle_clearance: float
+    obstacles: tuple[Obstacle, ...]
+    config: Any
+
+
+class Scenario:
+    """A scene as data: where the N agents start and go, and its static obstacles.
+
+    Subclass it (in the spirit of MPE2's ``BaseScenario`` and VMAS's scenario hooks) and
+    pass an instance as ``scenario=``; the env calls :meth:`obstacles` once and
+    :meth:`reset` at every reset of a scene, and checks what they return (shapes, finite
+    values, the starts' separation from each other and from the obstacles, the theorem's
+    hypotheses) with a ``ValueError`` naming the scenario and the values::
+
+        import numpy as np
+        from colav_env import colav_v0
+        from colav_env.scenarios import Scenario
+
+
+        class Swap(Scenario):
+            name = "swap"
+
+            def obstacles(self, config):
+                return [((0.0, 0.0), 1.0)]  # a pillar between them
+
+            def reset(self, ctx, rng):
+                y = rng.uniform(-1.0, 1.0)  # every draw from the scene's own stream
+                starts = np.array([[-8.0, y], [8.0, -y]])
+                return starts, -starts
+
+
+        env = colav_v0.parallel_env(scenario=Swap())
+
+    ``rng`` is a ``numpy.random.Generator`` seeded from the scene's own stream, so a seeded
+    reset gives the same scene bit for bit and no other scene's draws change. Reward terms
+    stay the env's (:class:`colav_env.RewardConfig`).
+    """
+
+    #: a short label for messages, reprs and result files
+    name: str = "custom"
+    #: whether the scenario works for N agents (False: only the paper's two)
+    any_n: bool = True
+
+    def obstacles(self, config) -> Sequence[Any]:
+        """The scene's static obstacles: :class:`colav_env.topology.Obstacle` or
+        ``(centre, radius)`` pairs (default: none). Called once, at construction."""
+        return ()
+
+    def reset(self, ctx: ScenarioContext, rng: np.random.Generator) -> tuple[Any, Any]:
+        """Starts and goals, each (N, n) [m], for a new episode (agents start at rest)."""
+        raise NotImplementedError(f"scenario {self.name!r} must define reset(ctx, rng)")
+
+    def extent(self, ctx: ScenarioContext) -> float:
+        """A half-width [m] of the cube that holds every start and goal (default: the
+        arena's); the env refuses a reset outside it, and its observation bounds rest on it."""
+        return ctx.arena
+
+    def check(self, config) -> None:
+        """Raise ``ValueError`` if the scenario cannot serve ``config`` (default: only
+        :attr:`any_n`)."""
+        if not self.any_n and config.n_agents != 2:
+            raise ValueError(
+                f"scenario {self.name!r} is for two agents; got {config.n_agents} agents"
+            )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+class RandomCrossing(Scenario):
+    """``"random"``: straight paths through a common random point (so the agents interact),
+    starts and goals inside the arena and apart by the clearance (:func:`reset_random_kernel`,
+    drawn for all scenes at once in compiled code)."""
+
+    name = "random"
+
+    def reset(self, ctx: ScenarioContext, rng: np.random.Generator):
+        raise NotImplementedError("the random scenario is drawn by the core, in compiled code")
+
+
+class PaperScenario(Scenario):
+    """``"paper"``: Sec. V exactly: agent 1 from (−S, …, −S) to (S, …, S), agent 2 the other
+    way (N = 2 only)."""
+
+    name = "paper"
+    any_n = False
+    _no_draw = True
+
+    def extent(self, ctx: ScenarioContext) -> float:
+        return max(ctx.arena, paper.START)
+
+    def check(self, config) -> None:
+        if config.n_agents != 2:
+            raise ValueError(
+                f"scenario 'paper' is the paper's two-agent example (Sec. V); got "
+                f"{config.n_agents} agents: use scenario='circle' or 'random' for N agents"
+            )
+
+    def reset(self, ctx: ScenarioContext, rng: np.random.Generator):
+        n = ctx.n_dof
+        q0 = np.array([np.full(n, -paper.START), np.full(n, paper.START)])
+        return q0, q0[::-1].copy()
+
+
+def circle_radius(ctx: ScenarioContext) -> float:
+    """Radius [m] of the circle scenarios: ``arena``, or more so that neighbours on the
+    circle (chord 2ρ sin(π/N)) start 10% farther apart than the clearance."""
+    need = 1.1 * ctx.clearance / (2.0 * math.sin(math.pi / ctx.n_agents))
+    return float(max(ctx.arena, need))
+
+
+class Circle(Scenario):
+    """``"circle"``: N agents evenly on a circle (a random rotation of the formation), each
+    bound for the antipodal point, at rest (n ≥ 2)."""
+
+    name = "circle"
+    #: the formation's phase is one U[0, 1) draw from the scene's own stream
+    _phase_draw = True
+
+    def extent(self, ctx: ScenarioContext) -> float:
+        return circle_radius(ctx)
+
+    def check(self, config) -> None:
+        if config.n_dof < 2:
+            raise ValueError(f"scenario 'circle' needs n_dof >= 2, got n_dof={config.n_dof}")
+
+    def reset(self, ctx: ScenarioContext, rng: np.random.Generator):
+        return circle_points(ctx, float(rng.random()))
+
+
+def circle_points(ctx: ScenarioContext, u: float) -> tuple[np.ndarray, np.ndarray]:
+    """The circle formation at phase 2πu: starts on the circle, goals antipodal."""
+    N, n = ctx.n_agents, ctx.n_dof
+    ang = 2.0 * np.pi * u + 2.0 * np.pi * np.arange(N) / N
+    q0 = np.zeros((N, n))
+    q0[:, 0], q0[:, 1] = np.cos(ang), np.sin(ang)
+    q0 *= circle_radius(ctx)
+    return q0, -q0
+
+
+class Pillars(Scenario):
+    """``"pillars"``: the circle swap through a field of static pillars — one at the centre,
+    where every straight path crosses, and four on the diagonals at half the circle's
+    radius — so no agent reaches its goal on a straight line (n ≥ 2).
+
+    :param radius: each pillar's radius ρ [m]
+    """
+
+    name = "pillars"
+    _phase_draw = True
+
+    def __init__(self, radius: float = 1.0) -> None:
+        if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
+            raise ValueError(f"Pillars radius must be a finite number > 0, got {radius!r}")
+        self.radius = float(radius)
+
+    def check(self, config) -> None:
+        Circle.check(self, config)
+
+    def extent(self, ctx: ScenarioContext) -> float:
+        return circle_radius(ctx)
+
+    def obstacles(self, config) -> list:
+        n = config.n_dof
+        # the formation's radius without a shield (the pillars may not depend on one)
+        ctx = ScenarioContext(config.n_agents, n, config.arena, config.start_min_distance,
+                              config.r_star, (), config)  # fmt: skip
+        half = 0.5 * circle_radius(ctx)
+        out = [(np.zeros(n), self.radius)]
+        for a in (0.25, 0.75, 1.25, 1.75):
+            c = np.zeros(n)
+            c[0], c[1] = half * math.cos(a * math.pi), half * math.sin(a * math.pi)
+            out.append((c, self.radius))
+        return out
+
+    def reset(self, ctx: ScenarioContext, rng: np.random.Generator):
+        return circle_points(ctx, float(rng.random()))
+
+    def __repr__(self) -> str:
+        return f"Pillars(radius={self.radius!r})"
+
+
+#: the built-in scenarios by name
+BUILTIN = {"random": RandomCrossing, "paper": PaperScenario, "circle": Circle,
+           "pillars": Pillars}  # fmt: skip
+
+
+def resolve(scenario: Any) -> Scenario:
+    """``scenario`` (a built-in's name or a :class:`Scenario`) as a :class:`Scenario`."""
+    if isinstance(scenario, str):
+        if scenario not in BUILTIN:
+            raise ValueError(f"scenario must be one of {tuple(BUILTIN)}, got {scenario!r}")
+        return BUILTIN[scenario]()
+    if isinstance(scenario, Scenario):
+        return scenario
+    raise ValueError(
+        f"scenario must be a name {tuple(BUILTIN)} or a colav_env.scenarios.Scenario "
+        f"instance (with reset(ctx, rng)), got {scenario!r}"
+    )

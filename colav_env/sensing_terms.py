@@ -8,10 +8,12 @@ terms in order. :func:`measure_scene` adds the terms of every agent's model. The
 models (``UniformNoise.error``, ``TangentAdversary.error``) call :func:`noise_rows` and
 :func:`adversary_rows`, so each formula exists once.
 
-Agents: agent i observes every other agent j through its own model: neighbour slot m of
-agent i is agent j = m for m < i and m + 1 otherwise (:func:`neighbour`; for the paper's two
-agents j = 1 − i), with fresh noise draws per observed neighbour, drawn in the order
-(i, m, term). ``q_meas`` is (B, N, M, n) with M = N − 1.
+Neighbours: agent i observes every entity in its row of the neighbour table
+(:mod:`colav_env.topology`: the other agents, slot m holding agent m for m < i and m + 1
+otherwise — for the paper's two agents j = 1 − i — then the static obstacles) through its
+own model, with fresh noise draws per observed neighbour, drawn in the order (i, m, term).
+An obstacle's position is its centre and never changes, so a delay term adds nothing to its
+measurement. ``q_meas`` is (B, N, M, n) with M = N − 1 + K.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ __all__ = [
     "adversary_rows",
     "greedy_rows",
     "neighbour",
+    "entity",
     "measure_scene",
     "err_norms",
     "measure_kernel",
@@ -179,14 +182,23 @@ def adversary_rows(rel, delta, far, side, out):
 
 @inline
 def neighbour(i, m):
-    """The agent in neighbour slot m of agent i: m for m < i, else m + 1."""
+    """The agent in agent slot m of agent i: m for m < i, else m + 1 (the layout of
+    :func:`colav_env.topology.topology`, which the kernels read)."""
     return m if m < i else m + 1
 
 
 @inline
-def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, err_norm,
-                   d, tmp):  # fmt: skip
-    """Every agent's fresh measurement of every neighbour in scene b into q_meas (B, N, M, n).
+def entity(b, q, centres, N, j, k):
+    """Coordinate k of entity j of scene b: agent j's position (j < N) or obstacle j − N's
+    centre."""
+    return q[b, j, k] if j < N else centres[j - N, k]
+
+
+@inline
+def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_meas, others,
+                  centres, d, tmp):  # fmt: skip
+    """Every agent's fresh measurement of every neighbour in scene b into q_meas (B, N, M, n)
+    (``others`` (N, M): the neighbour table; ``centres`` the obstacles').
 
     ``d`` (n,) holds one pair's error; ``tmp`` (3n + 2,) is scratch: one term's error, its
     uniforms, a relative position. The per-pair body is written in the loop, not called, and
@@ -195,13 +207,13 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
     compiled on its own (``measure_kernel``: 108 -> 42 ns per pair at N = 16, paper sensing,
     timed by ``benchmarks/measure_inline.py`` — in git before commit c1269f3, which removed
     it with the helper; inside the fused step kernel the two forms ran alike)."""
-    N = q.shape[1]
+    N, M = q.shape[1], q_meas.shape[2]
     e = tmp[0:n]
     ub = tmp[n : 2 * n + 2]
     rel = tmp[2 * n + 2 : 3 * n + 2]
     for i in range(N):
-        for m in range(N - 1):
-            j = neighbour(i, m)
+        for m in range(M):
+            j = others[i, m]
             for k in range(n):
                 d[k] = 0.0
             for t in range(types.shape[1]):
@@ -210,9 +222,10 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
                     break
                 c = coef[i, t]
                 if kind == T_DELAY:
-                    slot = (ptr - kdel[i, t]) % H
-                    for k in range(n):
-                        d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
+                    if j < N:  # an obstacle's past position is its position
+                        slot = (ptr - kdel[i, t]) % H
+                        for k in range(n):
+                            d[k] += c * (hist[b, slot, j, k] - q[b, j, k])
                 elif kind == T_NOISE:
                     for k in range(n_uniform_of(n)):
                         ub[k] = next_uniform(state, b)
@@ -224,39 +237,40 @@ def measure_scene(b, q, v, hist, ptr, H, n, types, coef, kdel, fpar, state, q_me
                         d[k] += c * fpar[i, t, 2 + k]
                 elif kind == T_GREEDY:
                     for k in range(n):
-                        rel[k] = q[b, j, k] - q[b, i, k]
+                        rel[k] = entity(b, q, centres, N, j, k) - q[b, i, k]
                     _greedy_error(rel, v[b, i], n, fpar[i, t, 0], fpar[i, t, 1], e)
                     for k in range(n):
                         d[k] += c * e[k]
                 else:  # tangent / far adversary
                     for k in range(n):
-                        rel[k] = q[b, i, k] - q[b, j, k]
+                        rel[k] = q[b, i, k] - entity(b, q, centres, N, j, k)
                     _adversary_error(rel, n, fpar[i, t, 0], kind == T_FAR, fpar[i, t, 1], e)
                     for k in range(n):
                         d[k] += c * e[k]
             for k in range(n):
-                q_meas[b, i, m, k] = q[b, j, k] + d[k]
+                q_meas[b, i, m, k] = entity(b, q, centres, N, j, k) + d[k]
 
 
 @inline
-def err_norms(b, q, q_meas, err_norm, n, tmp):
+def err_norms(b, q, q_meas, err_norm, others, centres, n, tmp):
     """‖d_ij‖ = ‖q̂_j − q_j‖ of the latest measurements of scene b into err_norm (B, N, M)."""
     N = q.shape[1]
     for i in range(N):
-        for m in range(N - 1):
-            j = neighbour(i, m)
+        for m in range(q_meas.shape[2]):
+            j = others[i, m]
             for k in range(n):
-                tmp[k] = q_meas[b, i, m, k] - q[b, j, k]
+                tmp[k] = q_meas[b, i, m, k] - entity(b, q, centres, N, j, k)
             err_norm[b, i, m] = norm_plain(tmp, n)
 
 
 @jit
-def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_meas, err_norm):
+def measure_kernel(scenes, q, v, hist, ptr, types, coef, kdel, fpar, state, q_meas, err_norm,
+                   others, centres):  # fmt: skip
     """Fresh measurements (every agent of every neighbour) for the listed scenes."""
     H, n = hist.shape[1], q.shape[2]
     d = np.empty(n)
     tmp = np.empty(3 * n + 2)
     for col in range(scenes.shape[0]):
         measure_scene(scenes[col], q, v, hist, ptr, H, n, types, coef, kdel, fpar, state,
-                       q_meas, err_norm, d, tmp)  # fmt: skip
-        err_norms(scenes[col], q, q_meas, err_norm, n, tmp)
+                      q_meas, others, centres, d, tmp)  # fmt: skip
+        err_norms(scenes[col], q, q_meas, err_norm, others, centres, n, tmp)

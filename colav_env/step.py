@@ -19,7 +19,14 @@ records (:class:`State`, :class:`Sensing`, :class:`Params`, :class:`Control`, :c
 controller's :attr:`~colav_env.controller.Controller.info_keys`.
 
 A user-defined (Python) sensing model runs the same pieces with its measurement taken
-between them in Python (:meth:`colav_env.core.BatchedCore.step`): the substep loop exists once.
+between them in Python (:meth:`colav_env.core.BatchedCore.step`, :func:`begin_rows`,
+``control_rows``, :func:`monitor_rows`, :func:`finish_rows`): every piece exists once, but
+its argument wiring is written twice, here in :func:`_step_impl` and in those row functions
+(``tests/test_kernels.py`` and ``tests/test_obstacles.py`` compare the two paths).
+
+Who is whose neighbour is data: the neighbour table :class:`colav_env.topology.Topology`
+(``topo``), read by the measurement, the detection, the monitor, the observations and the
+controller; agent i's M = N − 1 + K slots hold the other agents, then the static obstacles.
 """
 
 from __future__ import annotations
@@ -36,10 +43,11 @@ import numpy as np
 from colav_env._jit import SOURCE_DIGEST, file_digest, inline, jit, renamed
 from colav_env.hold import cubic_coefficients, hold_min, monotone_over_hold
 from colav_env.numerics import norm_plain, norm_scaled
-from colav_env.sensing_terms import err_norms, measure_scene, neighbour
+from colav_env.sensing_terms import entity, err_norms, measure_scene
 
 __all__ = [
     "BASE_INFO",
+    "OBSTACLE_INFO",
     "DIAG_COLUMNS",
     "BOUND_RTOL",
     "V_TINY",
@@ -80,7 +88,14 @@ I_DETECTED = _COLUMN["detected"]
 I_AT_GOAL = _COLUMN["at_goal"]
 I_SUCCESS = _COLUMN["success"]
 I_EXCEEDED = _COLUMN["sensing_bound_exceeded"]
-N_BASE = len(BASE_INFO)
+#: the infos a scene with static obstacles adds (after :data:`BASE_INFO`), per agent: the
+#: distance to the nearest obstacle's surface at the step's end and its exact minimum over
+#: every hold of the episode [m] (an obstacle-free env has the columns, shows no keys)
+OBSTACLE_INFO = ("obstacle_distance", "obstacle_min_distance")
+I_OBS_DISTANCE = len(BASE_INFO)
+I_OBS_MIN = len(BASE_INFO) + 1
+#: the first column of a controller's infos
+N_BASE = len(BASE_INFO) + len(OBSTACLE_INFO)
 
 #: per-agent diagnostics of a step (:attr:`colav_env.core.BatchedCore.diagnostics`), each the
 #: largest over its substeps (and neighbours): the measurement error ‖d_ij‖ [m], the speed
@@ -100,22 +115,23 @@ V_TINY = 1e-150
 REDUCE_MEAN, REDUCE_MAX, REDUCE_MIN = 0, 1, 2
 
 #: the state of B scenes of N agents in n dimensions: q, v, goal (B, N, n) [m, m/s, m];
-#: hist (B, H, N, n) past positions; q_meas (B, N, M, n) agent i's measurement of its m-th
-#: neighbour (:func:`colav_env.sensing_terms.neighbour`); err_norm (B, N, M) its error
-#: ‖d_ij‖; t (B,) steps since reset; min_dist (B, N) each agent's exact minimum distance to
-#: any neighbour this episode; rng (B, 4) uint64 streams
-State = namedtuple("State", "q v goal hist q_meas err_norm t min_dist rng")
+#: hist (B, H, N, n) past positions; q_meas (B, N, M, n) agent i's measurement of the
+#: entity in its m-th neighbour slot (:mod:`colav_env.topology`, M = N − 1 + K); err_norm
+#: (B, N, M) its error ‖d_ij‖; t (B,) steps since reset; min_dist (B, N) each agent's exact
+#: minimum distance to any other agent this episode, min_obs (B, N) to any obstacle's
+#: surface; rng (B, 4) uint64 streams
+State = namedtuple("State", "q v goal hist q_meas err_norm t min_dist rng min_obs")
 #: the compiled sensing terms (:func:`colav_env.sensing.pack_terms`) and the declared
 #: bounds Δ_i (1 + :data:`BOUND_RTOL`) (N,)
 Sensing = namedtuple("Sensing", "types coef kdel fpar bound")
 #: per-agent μ̄_i and R_i (N,), reward weights w (progress, success, collision, effort,
 #: time), substeps, hold [s], r* and the cost radius [m], goal and speed tolerances,
 #: terminate_on_success, max_cycles, the K neighbour slots of an observation and whether it
-#: ends with the agent one-hot
+#: ends with the agent one-hot, the K_o obstacle slots of an observation
 Params = namedtuple(
     "Params",
     "mu_bar Rdet w substeps hsub r_star r_cost goal_tol speed_tol term_on_success max_cycles "
-    "k_obs obs_id",
+    "k_obs obs_id k_obst",
 )
 #: a controller's parameters (N, P) — row i is agent i's — and the reduction of each of its
 #: C per-substep values (C,) int64 (:data:`REDUCE_MEAN` or :data:`REDUCE_MAX`)
@@ -128,30 +144,33 @@ Out = namedtuple("Out", "obs reward terminated truncated info diag")
 #: agent's M = N − 1 measured neighbours, stats (B, N, C), sv (B, N, max(C + memory, 1))
 #: (this substep's values, then the controller's memory, zeroed at reset), prev (B, 2, N, n)
 #: positions and velocities at a hold's start, amin (B, N) each agent's smallest distance
-#: to a neighbour over the step so far, pd (B, N, M) each agent's true distance to its m-th
-#: neighbour at the latest sample (written at a step's start and by the monitor after each
-#: substep, read by the next substep's detection: one square root per pair and substep)
-Scratch = namedtuple("Scratch", "vec agent uo u nbr det stats sv prev amin pd")
+#: to another agent over the step so far and omin (B, N) to an obstacle's surface, pd
+#: (B, N, M) each agent's true distance to its m-th neighbour (an obstacle's surface) at the
+#: latest sample (written at a step's start and by the monitor after each substep, read by
+#: the next substep's detection: one square root per pair and substep)
+Scratch = namedtuple("Scratch", "vec agent uo u nbr det stats sv prev amin pd omin")
 # rows of Scratch.vec / .agent
 _D, _TMP, _REL, _P0, _W0, _A0 = 0, 1, 2, 3, 4, 5
 _G_BEFORE, _EXCEEDED, _AT_GOAL, _G_AFTER = 0, 1, 2, 3
 
 
-def scratch(B: int, N: int, n: int, C: int, memory: int = 0) -> Scratch:
-    """Zeroed :class:`Scratch` for B scenes of N agents, n DOF, a controller with C values
-    and ``memory`` numbers of memory per agent."""
+def scratch(B: int, N: int, n: int, C: int, memory: int = 0, M: int | None = None) -> Scratch:
+    """Zeroed :class:`Scratch` for B scenes of N agents with M neighbour slots each (default
+    N − 1), n DOF, a controller with C values and ``memory`` numbers of memory per agent."""
+    M = max(N - 1 if M is None else M, 1)
     return Scratch(
         np.zeros((B, 6, 3 * n + 2)),
         np.zeros((B, 4, N)),
         np.zeros((B, N, n)),
         np.zeros((B, N, n)),
-        np.zeros((B, max(N - 1, 1), n)),
-        np.zeros((B, max(N - 1, 1))),
+        np.zeros((B, M, n)),
+        np.zeros((B, M)),
         np.zeros((B, N, C)),
         np.zeros((B, N, max(C + memory, 1))),
         np.zeros((B, 2, N, n)),
         np.zeros((B, N)),
-        np.zeros((B, N, max(N - 1, 1))),
+        np.zeros((B, N, M)),
+        np.zeros((B, N)),
     )
 
 
@@ -183,17 +202,37 @@ def _distance(b, q, i, j, n, rel):
 
 
 @inline
-def _nearest(b, q, i, n, rel):
-    """Agent i's distance to its nearest neighbour in scene b."""
+def _slot_distance(b, q, i, m, others, centres, radius, n, rel):
+    """Agent i's true distance to the entity in its slot m: to another agent, or to an
+    obstacle's surface ‖q_i − c‖ − ρ (:mod:`colav_env.topology`)."""
+    N = q.shape[1]
+    j = others[i, m]
+    for k in range(n):
+        rel[k] = q[b, i, k] - entity(b, q, centres, N, j, k)
+    return norm_plain(rel, n) - radius[i, m]
+
+
+@inline
+def _nearest(b, q, i, n, others, rel):
+    """Agent i's distance to its nearest other agent in scene b."""
     best = 1e300
     for m in range(q.shape[1] - 1):
-        best = min(best, _distance(b, q, i, neighbour(i, m), n, rel))
+        best = min(best, _distance(b, q, i, others[i, m], n, rel))
+    return best
+
+
+@inline
+def _nearest_obstacle(b, q, i, n, others, centres, radius, rel):
+    """Agent i's distance to the nearest obstacle's surface in scene b (1e300: none)."""
+    best = 1e300
+    for m in range(q.shape[1] - 1, others.shape[1]):
+        best = min(best, _slot_distance(b, q, i, m, others, centres, radius, n, rel))
     return best
 
 
 @inline
 def _nearest_measured(b, q, q_meas, i, n, rel):
-    """Agent i's smallest measured distance ‖q_i − q̂_j‖ over its neighbours in scene b."""
+    """Agent i's smallest measured distance ‖q_i − q̂_j‖ over the other agents in scene b."""
     best = 1e300
     for m in range(q.shape[1] - 1):
         for k in range(n):
@@ -204,15 +243,18 @@ def _nearest_measured(b, q, q_meas, i, n, rel):
 
 @inline
 def _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, reduce, stats, diag, amin,
-                 pd, rel):  # fmt: skip
+                 pd, omin, topo, rel):  # fmt: skip
     """Start of scene b's step: accumulators zeroed (a minimum's set to 1e300), objective
-    controls u^o, the distances to goal before the step and between the agents (pd)."""
+    controls u^o, the distances to goal before the step and to every neighbour (pd; ``topo``
+    is the :class:`colav_env.topology.Topology`)."""
     N, n = q.shape[1], q.shape[2]
+    others, radius, centres = topo[0], topo[2], topo[4]
     for i in range(N):
-        for m in range(N - 1):
-            pd[b, i, m] = _distance(b, q, i, neighbour(i, m), n, rel)
+        for m in range(pd.shape[2]):
+            pd[b, i, m] = _slot_distance(b, q, i, m, others, centres, radius, n, rel)
         exceeded[i] = 0.0
         amin[b, i] = 1e300  # finite: the kernels assume no inf operands
+        omin[b, i] = 1e300
         for c in range(stats.shape[2]):
             stats[b, i, c] = 1e300 if reduce[c] == REDUCE_MIN else 0.0
         for c in range(diag.shape[2]):
@@ -240,14 +282,14 @@ _control = None  # the controller: bound per controller by kernels_for
 
 
 def _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u, x, det, sv,
-                   stats, diag, prev, pd):  # fmt: skip
+                   stats, diag, prev, pd, topo):  # fmt: skip
     """Steps 1–2 of a substep of scene b: every agent's control (neighbour j detected while
     its true distance pd ≤ R_i), then the ZOH step into history slot ``slot``. The hold's
     start (q, v) goes to prev for the monitor."""
     N, n = q.shape[1], q.shape[2]
     for i in range(N):
         m2 = 0.0
-        for m in range(N - 1):  # agent i's measured relative position of its m-th neighbour
+        for m in range(q_meas.shape[2]):  # agent i's measured relative position of slot m
             for k in range(n):
                 x[b, m, k] = q[b, i, k] - q_meas[b, i, m, k]
             det[b, m] = 1.0 if pd[b, i, m] <= Rdet[i] else 0.0
@@ -255,7 +297,7 @@ def _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u,
             for k in range(n):
                 x2 += x[b, m, k] * x[b, m, k]
             m2 = max(m2, x2)
-        _control(b, i, x, det, uo, v, cpar, u, sv)
+        _control(b, i, x, det, uo, v, cpar, u, sv, topo)
         c2 = 0.0
         for k in range(n):
             c2 += u[b, i, k] * u[b, i, k]
@@ -276,7 +318,7 @@ def _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u,
 
 
 @inline
-def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
+def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, others, centres):
     """Run-time checks after a substep of scene b: ‖d_ij‖ = ‖q̂_j − q_j‖ against agent i's
     declared bound (``exceeded``), and the step's largest squared error and speed into
     ``diag``."""
@@ -285,11 +327,11 @@ def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
         s2 = 0.0
         for k in range(n):
             s2 += v[b, i, k] * v[b, i, k]
-        for m in range(N - 1):
-            j = neighbour(i, m)
+        for m in range(q_meas.shape[2]):
+            j = others[i, m]
             e2 = 0.0
             for k in range(n):
-                x = q_meas[b, i, m, k] - q[b, j, k]
+                x = q_meas[b, i, m, k] - entity(b, q, centres, N, j, k)
                 e2 += x * x
             if not e2 <= bound[i] * bound[i]:  # NaN counts as exceeded
                 exceeded[i] = 1.0
@@ -298,19 +340,20 @@ def _check_scene(b, q, v, q_meas, bound, n, exceeded, diag):
 
 
 @inline
-def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel, p0, w0,
-                   a0):  # fmt: skip
+def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, omin, topo,
+                   rel, p0, w0, a0):  # fmt: skip
     """Step 4 of a substep of scene b (after its measurement): the run-time checks and, for
-    every pair, the distance at the new sample (into pd) and the exact smallest distance
-    over the hold just taken (from its start in prev and the held u), into each agent's
-    running minimum amin."""
+    every pair of agents and every agent and obstacle, the distance at the new sample (into
+    pd) and the exact smallest distance over the hold just taken (from its start in prev and
+    the held u), into each agent's running minimum amin (omin: to an obstacle's surface)."""
     N, n = q.shape[1], q.shape[2]
-    _check_scene(b, q, v, q_meas, bound, n, exceeded, diag)
+    others, radius, slot, centres = topo[0], topo[2], topo[3], topo[4]
+    _check_scene(b, q, v, q_meas, bound, n, exceeded, diag, others, centres)
     for i in range(N):
         for j in range(i + 1, N):
             pmin = _distance(b, q, i, j, n, rel)
-            pd[b, i, j - 1] = pmin  # j is agent i's neighbour j − 1 (j > i), i is j's i-th
-            pd[b, j, i] = pmin
+            pd[b, i, slot[i, j]] = pmin
+            pd[b, j, slot[j, i]] = pmin
             for k in range(n):
                 p0[k] = prev[b, 0, i, k] - prev[b, 0, j, k]
                 w0[k] = prev[b, 1, i, k] - prev[b, 1, j, k]
@@ -320,15 +363,30 @@ def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, 
                 pmin = min(pmin, hold_min(p0, w0, a0, hsub, n))
             amin[b, i] = min(amin[b, i], pmin)
             amin[b, j] = min(amin[b, j], pmin)
+        for m in range(N - 1, pd.shape[2]):  # the obstacles: static, so the relative motion
+            o = others[i, m] - N  # is agent i's own
+            for k in range(n):
+                rel[k] = q[b, i, k] - centres[o, k]
+                p0[k] = prev[b, 0, i, k] - centres[o, k]
+                w0[k] = prev[b, 1, i, k]
+                a0[k] = u[b, i, k]
+            pmin = norm_plain(rel, n)
+            pd[b, i, m] = pmin - radius[i, m]
+            c0, c1, c2, c3 = cubic_coefficients(p0, w0, a0, n)
+            if not monotone_over_hold(c0, c1, c2, c3, hsub):
+                pmin = min(pmin, hold_min(p0, w0, a0, hsub, n))
+            omin[b, i] = min(omin[b, i], pmin - radius[i, m])
 
 
 @inline
-def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel):
+def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel):
     """The observations of scene b (layout of :class:`colav_env.ColavParallelEnv`): own
-    goal offset and velocity, the K nearest detected neighbours' measured relative positions
-    q̂_j − q_i (nearest measured first, ties by slot) and their mask, and with ``ids`` the
-    agent one-hot."""
+    goal offset and velocity, the K nearest detected other agents' measured relative
+    positions q̂_j − q_i (nearest measured first, ties by slot) and their mask, with ``ids``
+    the agent one-hot, then the K_o = ``k_obst`` nearest detected obstacles' measured
+    relative centres, their radii and their mask (nearest measured surface first)."""
     N = q.shape[1]
+    others, radius, centres = topo[0], topo[2], topo[4]
     for i in range(N):
         for k in range(n):
             obs[b, i, k] = goal[b, i, k] - q[b, i, k]
@@ -339,7 +397,7 @@ def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel):
             best = -1
             best_d = 0.0
             for m in range(N - 1):
-                if not _distance(b, q, i, neighbour(i, m), n, rel) <= Rdet[i]:
+                if not _distance(b, q, i, others[i, m], n, rel) <= Rdet[i]:
                     continue
                 for k in range(n):
                     rel[k] = q_meas[b, i, m, k] - q[b, i, k]
@@ -362,15 +420,53 @@ def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel):
         if ids:
             for a in range(N):
                 obs[b, i, 2 * n + K * (n + 1) + a] = 1.0 if a == i else 0.0
+        if k_obst > 0:
+            _obs_obstacles(b, q, q_meas, Rdet, n, i, 2 * n + K * (n + 1) + (N if ids else 0),
+                           k_obst, obs, others, centres, radius, rel)  # fmt: skip
+
+
+@inline
+def _obs_obstacles(b, q, q_meas, Rdet, n, i, base, K, obs, others, centres, radius, rel):
+    """Agent i's obstacle slots of its observation from column ``base`` on: the K nearest
+    detected obstacles (surface within R_i) by measured surface distance (ties by slot),
+    each its measured relative centre (n), then the K radii, then the K flags."""
+    N = q.shape[1]
+    last_d = -1e300
+    last_m = -1
+    for s in range(K):
+        best = -1
+        best_d = 0.0
+        for m in range(N - 1, q_meas.shape[2]):
+            if not _slot_distance(b, q, i, m, others, centres, radius, n, rel) <= Rdet[i]:
+                continue
+            for k in range(n):
+                rel[k] = q_meas[b, i, m, k] - q[b, i, k]
+            md = norm_plain(rel, n) - radius[i, m]
+            after = md > last_d or (md == last_d and m > last_m)
+            if after and (best < 0 or md < best_d or (md == best_d and m < best)):
+                best = m
+                best_d = md
+        if best >= 0:
+            for k in range(n):
+                obs[b, i, base + s * n + k] = q_meas[b, i, best, k] - q[b, i, k]
+            obs[b, i, base + K * n + s] = radius[i, best]
+            obs[b, i, base + K * (n + 1) + s] = 1.0
+            last_d = best_d
+            last_m = best
+        else:
+            for k in range(n):
+                obs[b, i, base + s * n + k] = 0.0
+            obs[b, i, base + K * n + s] = 0.0
+            obs[b, i, base + K * (n + 1) + s] = 0.0
 
 
 @jit
-def observations_rows(q, v, goal, q_meas, Rdet, K, ids, obs):
+def observations_rows(q, v, goal, q_meas, Rdet, K, ids, obs, topo, k_obst):
     """:func:`_obs_scene` for every scene into obs (B, N, obs_dim) float32."""
     n = q.shape[2]
     rel = np.empty(n)
     for b in range(q.shape[0]):
-        _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, rel)
+        _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel)
 
 
 @inline
@@ -393,17 +489,19 @@ def _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel):
 @inline
 def _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_goal, w,
                goal_tol, speed_tol, r_star, term_on_success, max_cycles, reward, terminated,
-               truncated, rel):  # fmt: skip
+               truncated, min_obs, omin, rel):  # fmt: skip
     """End of scene b's policy step: counters, arrivals, rewards and episode end; returns
-    whether all agents arrived. ``amin`` is each agent's exact smallest distance to a
-    neighbour over every hold interval of the step, not only at the samples; a collision
-    (any pair within r*) ends the episode, and the agents in it are penalised."""
+    whether all agents arrived. ``amin`` is each agent's exact smallest distance to another
+    agent over every hold interval of the step, not only at the samples (``omin`` to an
+    obstacle's surface); a collision (any pair, or an agent and an obstacle's surface,
+    within r*) ends the episode, and the agents in it are penalised."""
     N, n = q.shape[1], q.shape[2]
     t[b] += 1
     collision = False
     for i in range(N):
         min_dist[b, i] = min(min_dist[b, i], amin[b, i])
-        collision = collision or amin[b, i] <= r_star
+        min_obs[b, i] = min(min_obs[b, i], omin[b, i])
+        collision = collision or amin[b, i] <= r_star or omin[b, i] <= r_star
     both = _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel)
     term = (both and term_on_success) or collision
     terminated[b] = term
@@ -416,7 +514,7 @@ def _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_
         reward[b, i] = (
             w[0] * (g_before[i] - g_after[i])
             + w[1] * (1.0 if both else 0.0)
-            - w[2] * (1.0 if amin[b, i] <= r_star else 0.0)
+            - w[2] * (1.0 if (amin[b, i] <= r_star or omin[b, i] <= r_star) else 0.0)
             - w[3] * asq
             - w[4]
         )
@@ -424,55 +522,63 @@ def _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_
 
 
 @inline
-def _close_scene(b, q, q_meas, err_norm, diag, tmp):
+def _close_scene(b, q, q_meas, err_norm, diag, topo, tmp):
     """The step's diagnostics (kept as squares over the substeps) to their roots, and the
     latest errors ‖d_ij‖."""
     for i in range(q.shape[1]):
         for c in range(diag.shape[2]):
             diag[b, i, c] = math.sqrt(diag[b, i, c])
-    err_norms(b, q, q_meas, err_norm, q.shape[2], tmp)
+    err_norms(b, q, q_meas, err_norm, topo[0], topo[4], q.shape[2], tmp)
 
 
 @inline
 def _info_scene(b, q, q_meas, min_dist, Rdet, amin, r_star, both, at_goal, exceeded, r_cost, S,
-                reduce, stats, info, rel):  # fmt: skip
-    """Scene b's infos (:data:`BASE_INFO`, then the controller's reduced values); at a
-    reset (:func:`reset_info_rows`) and at the end of every step alike. Per agent: distances
-    to its nearest neighbour (true, episode minimum, measured), whether it was in a
-    collision or within the cost radius of a neighbour at any instant of the step, and
-    whether it detects any neighbour."""
+                reduce, stats, info, topo, min_obs, omin, rel):  # fmt: skip
+    """Scene b's infos (:data:`BASE_INFO`, :data:`OBSTACLE_INFO`, then the controller's
+    reduced values); at a reset (:func:`reset_info_rows`) and at the end of every step alike.
+    Per agent: distances to its nearest other agent (true, episode minimum, measured),
+    whether it was in a collision or within the cost radius of a neighbour (an agent or an
+    obstacle's surface) at any instant of the step, whether it detects another agent, and
+    its distances to the nearest obstacle's surface (now, episode minimum)."""
     N, n = q.shape[1], q.shape[2]
+    others, radius, centres = topo[0], topo[2], topo[4]
     for i in range(N):
-        dist_end = _nearest(b, q, i, n, rel)
+        dist_end = _nearest(b, q, i, n, others, rel)
         info[b, i, I_DISTANCE] = dist_end
         info[b, i, I_MIN_DISTANCE] = min_dist[b, i]
         info[b, i, I_MEASURED] = _nearest_measured(b, q, q_meas, i, n, rel)
-        info[b, i, I_COLLISION] = 1.0 if amin[b, i] <= r_star else 0.0
-        info[b, i, I_COST] = 1.0 if amin[b, i] <= r_cost else 0.0
+        close = min(amin[b, i], omin[b, i])
+        info[b, i, I_COLLISION] = 1.0 if close <= r_star else 0.0
+        info[b, i, I_COST] = 1.0 if close <= r_cost else 0.0
         info[b, i, I_DETECTED] = 1.0 if dist_end <= Rdet[i] else 0.0
         info[b, i, I_AT_GOAL] = at_goal[i]
         info[b, i, I_SUCCESS] = 1.0 if both else 0.0
         info[b, i, I_EXCEEDED] = exceeded[i]
+        info[b, i, I_OBS_DISTANCE] = _nearest_obstacle(b, q, i, n, others, centres, radius, rel)
+        info[b, i, I_OBS_MIN] = min_obs[b, i]
         for c in range(reduce.shape[0]):
             s = stats[b, i, c]
             info[b, i, N_BASE + c] = s / S if reduce[c] == REDUCE_MEAN else s
 
 
 # ---------------------------------------------------------------------- whole steps
-def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
+def _step_impl(st, ptr, actions, sens, par, ctl, out, sc, topo):
     """One policy step of every scene (see the module docstring); writes ``st`` and ``out``.
-    ``ptr`` is the history slot of the latest sample.
+    ``ptr`` is the history slot of the latest sample; ``topo`` the neighbour table
+    (:class:`colav_env.topology.Topology`, read only).
 
     The records are opened here, before the loop over scenes, and the loop body works on
     plain arrays: inlined into numba's parallel loop, writes through record fields are lost
     (numba 0.68.1; tests/test_kernels.py compares the parallel and the serial kernel), and
     a called per-scene function instead runs 1.5x slower than code inlined in the loop."""
-    q, v, goal, hist, q_meas, err_norm, t, min_dist, rng = st
+    q, v, goal, hist, q_meas, err_norm, t, min_dist, rng, min_obs = st
     types, coef, kdel, fpar, bound = sens
-    mu_bar, Rdet, w, S, hsub, r_star, r_cost, goal_tol, speed_tol, term, cycles, k_obs, obs_id = par
+    mu_bar, Rdet, w, S, hsub, r_star, r_cost, goal_tol, speed_tol, term, cycles, k_obs, obs_id, \
+        k_obst = par  # fmt: skip
     cpar, reduce = ctl
     obs, reward, terminated, truncated, info, diag = out
-    vec, agent, uo, u, nbr, det, stats, sv, prev, amin, pd = sc
+    vec, agent, uo, u, nbr, det, stats, sv, prev, amin, pd, omin = sc
+    others, centres = topo[0], topo[4]
     B, n, H = q.shape[0], q.shape[2], hist.shape[1]
     for b in nb.prange(B):
         d, tmp, rel = vec[b, _D], vec[b, _TMP], vec[b, _REL]
@@ -480,54 +586,55 @@ def _step_impl(st, ptr, actions, sens, par, ctl, out, sc):
         g_before, exceeded = agent[b, _G_BEFORE], agent[b, _EXCEEDED]
         at_goal, g_after = agent[b, _AT_GOAL], agent[b, _G_AFTER]
         _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, reduce, stats, diag,
-                     amin, pd, rel)  # fmt: skip
+                     amin, pd, omin, topo, rel)  # fmt: skip
         for sub in range(S):
             slot = (ptr + sub + 1) % H
             _control_scene(b, slot, q, v, q_meas, hist, Rdet, hsub, cpar, reduce, uo, u, nbr,
-                           det, sv, stats, diag, prev, pd)  # fmt: skip
+                           det, sv, stats, diag, prev, pd, topo)  # fmt: skip
             measure_scene(b, q, v, hist, slot, H, n, types, coef, kdel, fpar, rng, q_meas,
-                          err_norm, d, tmp)  # fmt: skip
-            _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, rel,
-                           p0, w0, a0)  # fmt: skip
+                          others, centres, d, tmp)  # fmt: skip
+            _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, pd, omin,
+                           topo, rel, p0, w0, a0)  # fmt: skip
         both = _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_goal,
                           w, goal_tol, speed_tol, r_star, term, cycles, reward, terminated,
-                          truncated, rel)  # fmt: skip
-        _close_scene(b, q, q_meas, err_norm, diag, tmp)
+                          truncated, min_obs, omin, rel)  # fmt: skip
+        _close_scene(b, q, q_meas, err_norm, diag, topo, tmp)
         _info_scene(b, q, q_meas, min_dist, Rdet, amin, r_star, both, at_goal, exceeded, r_cost,
-                    S, reduce, stats, info, rel)  # fmt: skip
-        _obs_scene(b, q, v, goal, q_meas, Rdet, n, k_obs, obs_id, obs, rel)
+                    S, reduce, stats, info, topo, min_obs, omin, rel)  # fmt: skip
+        _obs_scene(b, q, v, goal, q_meas, Rdet, n, k_obs, obs_id, obs, topo, k_obst, rel)
 
 
-def _control_rows(slot, st, par, ctl, out, sc):
+def _control_rows(slot, st, par, ctl, out, sc, topo):
     """Steps 1–2 of one substep for every scene (the Python-sensing path)."""
     q, v, q_meas, hist = st.q, st.v, st.q_meas, st.hist
     for b in range(q.shape[0]):
         _control_scene(b, slot, q, v, q_meas, hist, par.Rdet, par.hsub, ctl.par, ctl.reduce,
                        sc.uo, sc.u, sc.nbr, sc.det, sc.sv, sc.stats, out.diag, sc.prev,
-                       sc.pd)  # fmt: skip
+                       sc.pd, topo)  # fmt: skip
 
 
 @jit
-def begin_rows(st, actions, par, ctl, out, sc):
+def begin_rows(st, actions, par, ctl, out, sc, topo):
     """:func:`_begin_scene` for every scene (the Python-sensing path)."""
     q = st.q
     for b in range(q.shape[0]):
         _begin_scene(b, q, st.goal, actions, par.mu_bar, sc.uo, sc.agent[b, _G_BEFORE],
                      sc.agent[b, _EXCEEDED], ctl.reduce, sc.stats, out.diag, sc.amin, sc.pd,
-                     sc.vec[b, _REL])  # fmt: skip
+                     sc.omin, topo, sc.vec[b, _REL])  # fmt: skip
 
 
 @jit
-def monitor_rows(st, sens, par, out, sc):
+def monitor_rows(st, sens, par, out, sc, topo):
     """:func:`_monitor_scene` for every scene (the Python-sensing path)."""
     for b in range(st.q.shape[0]):
         _monitor_scene(b, st.q, st.v, st.q_meas, sc.u, sens.bound, par.hsub, sc.amin,
-                       sc.agent[b, _EXCEEDED], out.diag, sc.prev, sc.pd, sc.vec[b, _REL],
-                       sc.vec[b, _P0], sc.vec[b, _W0], sc.vec[b, _A0])  # fmt: skip
+                       sc.agent[b, _EXCEEDED], out.diag, sc.prev, sc.pd, sc.omin, topo,
+                       sc.vec[b, _REL], sc.vec[b, _P0], sc.vec[b, _W0],
+                       sc.vec[b, _A0])  # fmt: skip
 
 
 @jit
-def finish_rows(st, actions, par, ctl, out, sc):
+def finish_rows(st, actions, par, ctl, out, sc, topo):
     """:func:`_end_scene`, :func:`_info_scene` and :func:`_obs_scene` for every scene (the
     Python-sensing path)."""
     q = st.q
@@ -537,22 +644,23 @@ def finish_rows(st, actions, par, ctl, out, sc):
         both = _end_scene(
             b, q, st.v, st.goal, st.t, st.min_dist, actions, sc.amin, sc.agent[b, _G_BEFORE],
             sc.agent[b, _G_AFTER], at_goal, par.w, par.goal_tol, par.speed_tol, par.r_star,
-            par.term_on_success, par.max_cycles, out.reward, out.terminated, out.truncated, rel,
+            par.term_on_success, par.max_cycles, out.reward, out.terminated, out.truncated,
+            st.min_obs, sc.omin, rel,
         )  # fmt: skip
-        _close_scene(b, q, st.q_meas, st.err_norm, out.diag, tmp)
+        _close_scene(b, q, st.q_meas, st.err_norm, out.diag, topo, tmp)
         _info_scene(b, q, st.q_meas, st.min_dist, par.Rdet, sc.amin, par.r_star, both, at_goal,
-                    exceeded, par.r_cost, par.substeps, ctl.reduce, sc.stats, out.info,
-                    rel)  # fmt: skip
+                    exceeded, par.r_cost, par.substeps, ctl.reduce, sc.stats, out.info, topo,
+                    st.min_obs, sc.omin, rel)  # fmt: skip
         _obs_scene(b, q, st.v, st.goal, st.q_meas, par.Rdet, q.shape[2], par.k_obs, par.obs_id,
-                   out.obs, rel)  # fmt: skip
+                   out.obs, topo, par.k_obst, rel)  # fmt: skip
 
 
 @jit
-def reset_info_rows(st, sens, par, ctl, sc, info):
-    """The infos of freshly reset scenes into info (B, N, len(BASE_INFO) + C): the same
-    writer as a step's (:func:`_info_scene`), with no step behind them (no collision, no
-    success, no cost, the controller's values 0 — 1 for a minimum, a flag that held) and a
-    start's measurements checked against their bounds."""
+def reset_info_rows(st, sens, par, ctl, sc, info, topo):
+    """The infos of freshly reset scenes into info (B, N, N_BASE + C): the same writer as a
+    step's (:func:`_info_scene`), with no step behind them (no collision, no success, no
+    cost, the controller's values 0 — 1 for a minimum, a flag that held) and a start's
+    measurements checked against their bounds."""
     q = st.q
     N = q.shape[1]
     zero = np.zeros((1, N, ctl.reduce.shape[0]))  # a mean's or maximum's value at reset
@@ -567,12 +675,13 @@ def reset_info_rows(st, sens, par, ctl, sc, info):
                   at_goal, rel)  # fmt: skip
         for i in range(N):
             exceeded[i] = 0.0
-            for m in range(N - 1):
+            for m in range(st.err_norm.shape[2]):
                 if not st.err_norm[b, i, m] <= sens.bound[i]:  # NaN: exceeded
                     exceeded[i] = 1.0
         _info_scene(0, q[b : b + 1], st.q_meas[b : b + 1], st.min_dist[b : b + 1], par.Rdet,
                     far, par.r_star, False, at_goal, exceeded, par.r_cost, par.substeps,
-                    ctl.reduce, zero, info[b : b + 1], rel)  # fmt: skip
+                    ctl.reduce, zero, info[b : b + 1], topo, st.min_obs[b : b + 1], far,
+                    rel)  # fmt: skip
 
 
 # The state is finite by construction (actions are validated, every division is guarded), so
@@ -582,17 +691,27 @@ def reset_info_rows(st, sens, par, ctl, sc, info):
 _KERNEL_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"nnan", "ninf"})
 
 #: the compiled step of one controller: ``serial`` and ``parallel`` (over scenes) whole
-#: steps ``(st, ptr, actions, sens, par, ctl, out, sc)``, and ``control_rows`` for the
+#: steps ``(st, ptr, actions, sens, par, ctl, out, sc, topo)``, and ``control_rows`` for the
 #: Python-sensing path
 Kernels = namedtuple("Kernels", "serial parallel control_rows tag")
 _BOUND: dict = {}
+#: the parameters of a control function (:mod:`colav_env.controller`); one written before
+#: the neighbour table (without ``topo``) is called through :func:`_control_adapter`
+CONTROL_ARGS = ("b", "i", "x", "det", "uo", "v", "par", "u", "sv", "topo")
+_control_v1 = None  # a control function without topo: bound per controller by kernels_for
+
+
+def _control_adapter(b, i, x, det, uo, v, par, u, sv, topo):
+    """A control function of the first interface (no neighbour table) under the current."""
+    _control_v1(b, i, x, det, uo, v, par, u, sv)
 
 
 def kernels_for(control) -> Kernels:
     """The step kernels with the compiled controller ``control`` bound in (built once).
 
-    ``control`` is a numba-jitted ``control(b, i, x, det, uo, v, par, u, sv)`` (the
-    interface of :class:`colav_env.controller.Controller`). It becomes a global of a copy
+    ``control`` is a numba-jitted ``control(b, i, x, det, uo, v, par, u, sv, topo)`` (the
+    interface of :class:`colav_env.controller.Controller`; one without ``topo``, the first
+    interface, still works). It becomes a global of a copy
     of this module's substep loop, so numba inlines it and caches the result on disk under
     a name of its own: the controller's qualified name and the digests of its file and of
     the kernel sources. (Passed as a first-class function argument instead it is called
@@ -616,7 +735,19 @@ def kernels_for(control) -> Kernels:
         source = hashlib.sha1(code.co_code + repr(code.co_consts).encode()).hexdigest()[:12]
     tag = f"{where}_{source}_{SOURCE_DIGEST}"
     g = dict(globals())
-    g["_control"] = control
+    args = tuple(inspect.signature(py).parameters)
+    if args == CONTROL_ARGS[:-1] or len(args) == len(CONTROL_ARGS) - 1:
+        g["_control_v1"] = control
+        g["_control"] = nb.njit(cache=True, nogil=True, inline="always")(
+            renamed(_control_adapter, f"_control_adapter_{tag}", g)
+        )
+    elif len(args) == len(CONTROL_ARGS):
+        g["_control"] = control
+    else:
+        raise TypeError(
+            f"a control function takes {len(CONTROL_ARGS)} arguments "
+            f"({', '.join(CONTROL_ARGS)}); {py.__qualname__} takes {len(args)}: {args}"
+        )
     g["_control_scene"] = nb.njit(cache=True, nogil=True, inline="always")(
         renamed(_control_scene, f"_control_scene_{tag}", g)
     )

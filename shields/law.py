@@ -385,14 +385,35 @@ CROSSTALK_RTOL = 1e-12
 
 
 @control_function
-def avoidance_controller(b, i, x, det, uo, v, par, u, sv):
+def _to_surface(x, b, m, n, rho, h):
+    """A static obstacle's slot as the law sees it (``docs/obstacles.md``): x[b, m] =
+    q_i − ĉ (n,) shortened by the radius ρ to the measured surface distance ‖x‖ − ρ, its
+    direction kept; a measured centre within ρ keeps its direction at a length inside h (the
+    saturated push straight away from it)."""
+    s2 = 0.0
+    for k in range(n):
+        s2 += x[b, m, k] * x[b, m, k]
+    dist = math.sqrt(s2)
+    if dist > rho:
+        f = (dist - rho) / dist
+    elif dist > 0.0:
+        f = min(dist, 0.5 * h) / dist
+    else:
+        f = 1.0  # on the centre itself: the s = 0 convention of _law
+    for k in range(n):
+        x[b, m, k] = x[b, m, k] * f
+
+
+@control_function
+def avoidance_controller(b, i, x, det, uo, v, par, u, sv, topo):
     """Eq. (2) with u^a of eq. (5), for the env's controller interface
     (:mod:`colav_env.controller`): ``u = (1 − ‖u^a‖/μ̄) u^o + u^a − k q̇``, where u^a is the
     term of the one detected neighbour (the paper's two agents) or, for several, the sum of
     the detected neighbours' terms at their measured relative positions x[b, m] = q_i − q̂_j,
     scaled back to ‖u^a‖ ≤ μ̄ (``docs/n_agents.md``); u^a ≡ 0 for an agent with
-    ``par[i, P_SHIELDED] = 0`` (a non-cooperative partner, Remark 4.2). ``sv[b, i]`` gets
-    :data:`CONTROLLER_INFO`."""
+    ``par[i, P_SHIELDED] = 0`` (a non-cooperative partner, Remark 4.2). A static obstacle's
+    term is the same law at its measured surface distance (:func:`_to_surface`; x[b, m] is
+    shortened in place). ``sv[b, i]`` gets :data:`CONTROLLER_INFO`."""
     n = uo.shape[2]
     mu = par[i, P_MU_BAR]
     frac = 0.0
@@ -402,6 +423,10 @@ def avoidance_controller(b, i, x, det, uo, v, par, u, sv):
     if par[i, P_SHIELDED] != 0.0:
         h = par[i, P_H]
         cert = 1.0
+        kind, radius = topo[1], topo[2]
+        for m in range(x.shape[1]):
+            if kind[i, m] != 0 and det[b, m] > 0.0:
+                _to_surface(x, b, m, n, radius[i, m], h)
         for m in range(x.shape[1]):
             if det[b, m] > 0.0:
                 f = _law(
