@@ -195,20 +195,35 @@ def circle_points(ctx: ScenarioContext, u: float) -> tuple[np.ndarray, np.ndarra
 
 
 class Pillars(Scenario):
-    """``"pillars"``: the circle swap through a field of static pillars — one at the centre,
-    where every straight path crosses, and four on the diagonals at half the circle's
-    radius — so no agent reaches its goal on a straight line (n ≥ 2).
+    """``"pillars"``: the circle swap around static pillars: one at the centre, where every
+    straight path crosses, so no agent reaches its goal on a straight line, and optionally
+    a ring of more (n ≥ 2).
+
+    The law keeps an agent's *measured* surface distance ≥ h_i = r̄_i + Δ_i (about 5.4 m at
+    the paper's numbers) before its objective acts at all, so a lane between two pillars
+    must be wider than about 2 h_i to be passable: ``ring`` pillars need a large
+    ``arena``. The circle's radius is the one without a shield (a scene's obstacles may not
+    depend on the shield); a shield whose conflict radius does not fit between the circle
+    and the pillars is refused at reset, with the values.
 
     :param radius: each pillar's radius ρ [m]
+    :param ring: pillars evenly on a ring around the centre (0: the central pillar alone)
+    :param ring_fraction: the ring's radius as a fraction of the circle's
     """
 
     name = "pillars"
     _phase_draw = True
 
-    def __init__(self, radius: float = 1.0) -> None:
+    def __init__(self, radius: float = 1.0, ring: int = 0, ring_fraction: float = 0.5) -> None:
         if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
             raise ValueError(f"Pillars radius must be a finite number > 0, got {radius!r}")
+        if isinstance(ring, bool) or not isinstance(ring, int) or ring < 0:
+            raise ValueError(f"Pillars ring must be an int >= 0, got {ring!r}")
+        if not (isinstance(ring_fraction, (int, float)) and 0 < ring_fraction < 1):
+            raise ValueError(f"Pillars ring_fraction must be in (0, 1), got {ring_fraction!r}")
         self.radius = float(radius)
+        self.ring = ring
+        self.ring_fraction = float(ring_fraction)
 
     def check(self, config) -> None:
         Circle.check(self, config)
@@ -218,14 +233,14 @@ class Pillars(Scenario):
 
     def obstacles(self, config) -> list:
         n = config.n_dof
-        # the formation's radius without a shield (the pillars may not depend on one)
         ctx = ScenarioContext(config.n_agents, n, config.arena, config.start_min_distance,
                               config.r_star, (), config)  # fmt: skip
-        half = 0.5 * circle_radius(ctx)
+        ring = self.ring_fraction * circle_radius(ctx)
         out = [(np.zeros(n), self.radius)]
-        for a in (0.25, 0.75, 1.25, 1.75):
+        for p in range(self.ring):
+            a = 2.0 * math.pi * (p + 0.5) / self.ring
             c = np.zeros(n)
-            c[0], c[1] = half * math.cos(a * math.pi), half * math.sin(a * math.pi)
+            c[0], c[1] = ring * math.cos(a), ring * math.sin(a)
             out.append((c, self.radius))
         return out
 
@@ -233,7 +248,10 @@ class Pillars(Scenario):
         return circle_points(ctx, float(rng.random()))
 
     def __repr__(self) -> str:
-        return f"Pillars(radius={self.radius!r})"
+        return (
+            f"Pillars(radius={self.radius!r}, ring={self.ring!r}, "
+            f"ring_fraction={self.ring_fraction!r})"
+        )
 
 
 #: the built-in scenarios by name

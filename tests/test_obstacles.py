@@ -6,6 +6,7 @@ adversaries at full Δ_i."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import pytest
 from colav_env import colav_v0
 from colav_env.config import make_config
 from colav_env.core import BatchedCore
-from colav_env.scenarios import Scenario
+from colav_env.scenarios import Pillars, Scenario
 from colav_env.sensing import TangentAdversary, UniformNoise
 from colav_env.topology import AGENT, OBSTACLE, Obstacle, topology
 from shields import AvoidanceShield, design_for, install
@@ -208,7 +209,10 @@ def test_a_wrong_scenario_gets_a_clear_error():
 
 def test_pillars_scenario_blocks_every_straight_path():
     cfg = make_config(scenario="pillars", n_agents=6)
-    assert len(cfg.all_obstacles) == 5 and cfg.obstacles == ()
+    assert len(cfg.all_obstacles) == 1 and cfg.obstacles == ()
+    ring = make_config(scenario=Pillars(ring=4), n_agents=6, arena=30.0)
+    centres = np.array([o.centre for o in ring.all_obstacles])
+    assert len(centres) == 5 and np.allclose(np.linalg.norm(centres[1:], axis=1), 15.0)
     core = BatchedCore(cfg)
     core.reset_scenes([0])
     for i in range(6):  # the straight segment start -> goal passes through the centre pillar
@@ -263,11 +267,11 @@ SENSING = {
 }
 
 
-def _run(sensing, shielded: bool, *, N=2, scenes=128, steps=80, seed=0):
+def _run(sensing, shielded: bool, *, N=2, scenes=128, steps=80, seed=0, scenario="pillars"):
     kw = {} if sensing is None else {"sensing": sensing}
     if N > 2:
         kw["R"] = 7.0
-    cfg = make_config(n_agents=N, scenario="pillars", **kw)
+    cfg = make_config(n_agents=N, scenario=scenario, **kw)
     core = BatchedCore(cfg, n_scenes=scenes)
     d = None
     if shielded:
@@ -286,14 +290,33 @@ def _run(sensing, shielded: bool, *, N=2, scenes=128, steps=80, seed=0):
 
 @pytest.mark.parametrize("sensing", list(SENSING))
 def test_the_law_keeps_every_agent_off_every_obstacle_on_the_compiled_path(sensing):
-    d, min_obs, cert = _run(SENSING[sensing], True)
+    # a wide pillar (2.5 m): a law that saw the obstacle as a point at its centre, not at its
+    # surface, would let the agents 2.5 m closer, into Ω (the far adversary's runs come
+    # within about 1.4 m of r)
+    wide = Pillars(radius=2.5)
+    d, min_obs, cert = _run(SENSING[sensing], True, scenario=wide)
     assert cert.mean() > 0.5, "mostly uncertified: the assertion below would say little"
     assert (min_obs[cert] > d.r).all(), (sensing, min_obs[cert].min(), d.r)
-    _, twin, _ = _run(SENSING[sensing], False)
+    _, twin, _ = _run(SENSING[sensing], False, scenario=wide)
     assert (twin <= 1.0).mean() > 0.5  # the unshielded twin hits the pillars
 
 
 def test_eight_agents_chasing_pillars_under_the_greedy_adversary():
-    d, min_obs, cert = _run(TangentAdversary(1.5, mode="greedy"), True, N=8, scenes=64)
+    # a ring of four pillars besides the central one (arena 20 m at N = 8): each agent
+    # chases its nearest, so they do not all crowd one pillar (where the law's certificate,
+    # a crosstalk share of 10 %, cannot hold and the assertion would be vacuous)
+    ring = Pillars(radius=1.0, ring=4, ring_fraction=0.5)
+    d, min_obs, cert = _run(TangentAdversary(1.5, mode="greedy"), True, N=8, scenes=64,
+                            scenario=ring)  # fmt: skip
     assert cert.any()
     assert (min_obs[cert] > d.r).all(), (min_obs[cert].min(), d.r)
+
+
+def test_the_readme_scene_example_runs():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Scenes: static obstacles and your own scenarios", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)  # noqa: S102 - the repo's own README
+    env = scope["env"]
+    assert len(env.core.obstacles) == 2 and set(env.agents) == {"agent_0", "agent_1"}

@@ -43,17 +43,20 @@ class ObsLayout:
 
     :param n: degrees of freedom
     :param k: neighbour slots K
-    :param n_id: length of the agent one-hot at the end (N, or 0 without one)
+    :param n_id: length of the agent one-hot after the neighbours (N, or 0 without one)
+    :param k_obst: obstacle slots K_o at the end: K_o measured relative centres (n each),
+        their K_o radii and K_o flags (0 without obstacles)
     """
 
     n: int
     k: int = 1
     n_id: int = 2
+    k_obst: int = 0
 
     @property
     def size(self) -> int:
-        """obs_dim = 2n + K(n + 1) + n_id."""
-        return 2 * self.n + self.k * (self.n + 1) + self.n_id
+        """obs_dim = 2n + K(n + 1) + n_id + K_o(n + 2)."""
+        return 2 * self.n + self.k * (self.n + 1) + self.n_id + self.k_obst * (self.n + 2)
 
     @property
     def flags(self) -> slice:
@@ -68,7 +71,24 @@ class ObsLayout:
     @property
     def agent_id(self) -> slice | None:
         """The agent one-hot, or ``None``."""
-        return slice(self.size - self.n_id, self.size) if self.n_id else None
+        start = 2 * self.n + self.k * (self.n + 1)
+        return slice(start, start + self.n_id) if self.n_id else None
+
+    def obstacle(self, s: int) -> slice:
+        """The measured relative centre ĉ_o − q_i of obstacle slot s (0: the nearest)."""
+        start = self.size - self.k_obst * (self.n + 2) + s * self.n
+        return slice(start, start + self.n)
+
+    @property
+    def obstacle_radii(self) -> slice:
+        """The K_o obstacle radii [m]."""
+        start = self.size - self.k_obst * 2
+        return slice(start, start + self.k_obst)
+
+    @property
+    def obstacle_flags(self) -> slice:
+        """The K_o obstacle detection flags."""
+        return slice(self.size - self.k_obst, self.size)
 
     @classmethod
     def of(cls, config) -> ObsLayout:
@@ -77,6 +97,7 @@ class ObsLayout:
             n=config.n_dof,
             k=config.obs_neighbours,
             n_id=config.n_agents if config.agent_id else 0,
+            k_obst=config.obs_obstacles,
         )
 
     @classmethod
