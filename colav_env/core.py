@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from colav_env.compile_notice import notice
 from colav_env.config import EnvConfig
 from colav_env.controller import Controller, damped_controller
 from colav_env.random_scene import reset_random_kernel
@@ -487,11 +488,16 @@ class BatchedCore:
             self.min_obs[idx] = surf.min(axis=-1)
         if self._terms is not None and self.use_kernels:
             types, coef, kdel, fpar = self._terms
-            measure_kernel(
+            args = (
                 np.asarray(scenes, dtype=np.int64), self.q, self.v, self.hist, self.ptr, types,
                 coef, kdel, fpar, self.rng_state, self.q_meas, self.err_norm,
                 self.topology.others, self.topology.centres,
             )  # fmt: skip
+            if measure_kernel.signatures:
+                measure_kernel(*args)
+            else:
+                with notice("measure_kernel", "the measurement kernel"):
+                    measure_kernel(*args)
         else:
             u = self._draw(scenes, 1)[0]
             self._measure(scenes, u)
@@ -556,8 +562,16 @@ class BatchedCore:
         st, sens = self._state(), self._sens
         if self._terms is not None and self.use_kernels:
             kernel = self._kernels.parallel if self.B >= PARALLEL_FROM else self._kernels.serial
-            kernel(st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc,
-                   self.topology)  # fmt: skip
+            args = (st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc,
+                    self.topology)  # fmt: skip
+            if kernel.signatures:  # compiled or loaded in this process already
+                kernel(*args)
+            else:
+                kind = "parallel" if kernel is self._kernels.parallel else "serial"
+                with notice(f"{self._kernels.tag}:{kind}",
+                            f"the {kind} step kernel with the {self.controller.name!r} "
+                            "controller"):  # fmt: skip
+                    kernel(*args)
             self.ptr = (self.ptr + self.substeps) % self.H
             return self._outputs()
         # a sensing model in Python: the same pieces, its measurement taken in between
