@@ -24,6 +24,7 @@ from typing import Any
 from colav_env.atomic import atomic_write_json
 from train import evaluate as ev
 from train.cli import Interrupts, dataclass_parser, parse_into
+from train.env_args import EnvArgs
 from train.ray_cluster import RayArgs
 
 __all__ = ["clopper_pearson_upper", "certify", "Args", "main"]
@@ -109,8 +110,9 @@ def certify(
 
 
 @dataclass(frozen=True)
-class Args(RayArgs):
-    """Command-line arguments of ``python -m train.certify`` (each field is a ``--flag``)."""
+class Args(RayArgs, EnvArgs):
+    """Command-line arguments of ``python -m train.certify`` (each field is a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`)."""
 
     policy: str = "aggressive"
     """random, goal, aggressive or a train.ppo run directory (see train.evaluate)"""
@@ -123,12 +125,8 @@ class Args(RayArgs):
     """episode e uses seed + e"""
     n_scenes: int = 4096
     """episodes run in parallel"""
-    max_cycles: int = 100
-    """policy steps per episode (the encounter happens in the first ~3 s)"""
-    n_agents: int = 2
-    """number of agents N (as train.evaluate)"""
-    scenario: str = "random"
-    """random, circle or paper (as train.evaluate)"""
+    max_cycles: int = 100  # EnvArgs' 300 overridden: certify's own default
+    """policy steps (0.05 s each) per episode (the encounter happens in the first ~3 s)"""
     confidence: float = 0.95
     """confidence of the one-sided Clopper-Pearson upper bounds"""
     json: Path | None = None
@@ -145,10 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.episodes < 1 or a.n_scenes < 1 or a.max_cycles < 1:
             raise ValueError("--episodes, --n-scenes and --max-cycles must be >= 1")
         return certify(policy=a.policy, episodes=a.episodes, seed=a.seed,
-                       n_scenes=a.n_scenes, max_cycles=a.max_cycles,
-                       confidence=a.confidence, progress=a.progress, ray=a.ray,
-                       ray_chunks=a.ray_chunks, trust_pickle=a.trust_pickle,
-                       n_agents=a.n_agents, scenario=a.scenario)  # fmt: skip
+                       n_scenes=a.n_scenes, confidence=a.confidence, progress=a.progress,
+                       ray=a.ray, ray_chunks=a.ray_chunks, trust_pickle=a.trust_pickle,
+                       **a.env_options())  # fmt: skip
 
     with Interrupts() as stop:
         cert, code = stop.run("train.certify", work)

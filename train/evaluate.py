@@ -56,6 +56,7 @@ from colav_env.controller import Controller
 from colav_env.core import BatchedCore
 from colav_env.sensing import Scaled
 from train.cli import check_rule
+from train.env_args import EnvArgs
 from train.policies import (
     EpisodeRandomPolicy,
     ObsLayout,
@@ -1110,6 +1111,7 @@ def run_label(
     R: float | None = None,
     crosstalk: float = 0.0,
     rule: str = "law",
+    obstacles: str | None = None,
 ) -> str:
     """A run's name, carrying every option that changes the run (defaults left out)."""
     parts = [policy, "shielded" if shield else "unshielded"]
@@ -1132,12 +1134,15 @@ def run_label(
         parts.append(f"R {R:g} m")
     if shield and crosstalk:
         parts.append(f"crosstalk {crosstalk:g}")
+    if obstacles is not None:
+        parts.append(f"obstacles {obstacles}")
     return " ".join(parts)
 
 
 @dataclass(frozen=True)
-class Args(RayArgs):
-    """Command-line arguments of ``python -m train.evaluate`` (each field is a ``--flag``)."""
+class Args(RayArgs, EnvArgs):
+    """Command-line arguments of ``python -m train.evaluate`` (each field is a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`)."""
 
     policy: str = "goal"
     """random, goal, aggressive, or a train.ppo run directory (policy.safetensors); see
@@ -1153,15 +1158,6 @@ class Args(RayArgs):
     """episode e uses seed + e"""
     n_scenes: int = 256
     """episodes run in parallel"""
-    n_agents: int = 2
-    """number of agents N (one policy drives them all; N > 2 observations have a fixed size)"""
-    scenario: str = "random"
-    """random, circle (N agents on a circle, goals antipodal) or paper (N = 2)"""
-    max_cycles: int = 300
-    """policy steps per episode"""
-    R: float | None = None
-    """detection radius R_i of every agent [m] (None: the paper's 5.5 m; N > 3 agents need
-    more for a feasible design with the paper's sensing)"""
     crosstalk: float = 0.0
     """the crosstalk share rho the shield's design must tolerate (shields.design(crosstalk=),
     docs/n_agents.md); 0: the default minimax design. The law's only: refused with --rule
@@ -1170,9 +1166,6 @@ class Args(RayArgs):
     """the shield's rule: law (the paper's eqs. 2-5) or crowd (the crowd rule for any N,
     docs/crowds.md); with crowd, violations count entries into its r_g (shield on or off) and
     the certified split uses its certificate"""
-    obs_neighbours: int | None = None
-    """K, the nearest detected neighbours an observation shows (None: 1 for two agents, 4
-    otherwise); a policy runs at another N only with the same K"""
     error_scale: float = 1.0
     """multiply every sensing error (design kept for scale 1)"""
     shielded: tuple[str, ...] | None = None
@@ -1190,12 +1183,6 @@ class Args(RayArgs):
     """record the first episode as an mp4 here"""
     progress: bool = True
     """show a progress bar"""
-
-
-def _env_flags(a: Args) -> dict[str, Any]:
-    """The env options given as flags that have no default value of their own."""
-    flags = {"R": a.R, "obs_neighbours": a.obs_neighbours}
-    return {k: v for k, v in flags.items() if v is not None}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1226,10 +1213,7 @@ def main(argv: list[str] | None = None) -> int:
             trust_pickle=a.trust_pickle,
             crosstalk=a.crosstalk,
             rule=a.rule,
-            n_agents=a.n_agents,
-            scenario=a.scenario,
-            max_cycles=a.max_cycles,
-            **_env_flags(a),
+            **a.env_options(),
         )
 
     with Interrupts() as stop:
@@ -1241,7 +1225,8 @@ def main(argv: list[str] | None = None) -> int:
         name = run_label(a.policy, shield=a.shield, error_scale=a.error_scale,
                          shielded=a.shielded, scenario=a.scenario,
                          max_cycles=a.max_cycles, seed=a.seed, n_agents=a.n_agents,
-                         R=a.R, crosstalk=a.crosstalk, rule=a.rule)  # fmt: skip
+                         R=a.R, crosstalk=a.crosstalk, rule=a.rule,
+                         obstacles=a.obstacles)  # fmt: skip
         if summary["partial"]:
             lo, hi = summary["seeds"]
             print(f"train.evaluate: {stop.name or 'interrupted'}: PARTIAL, {summary['episodes']} "
@@ -1273,9 +1258,7 @@ def main(argv: list[str] | None = None) -> int:
             video = record_video(a.video, policy=a.policy, shield=a.shield, seed=a.seed,
                                  error_scale=a.error_scale, shielded=a.shielded,
                                  trust_pickle=a.trust_pickle, crosstalk=a.crosstalk,
-                                 rule=a.rule, n_agents=a.n_agents, scenario=a.scenario,
-                                 max_cycles=a.max_cycles,
-                                 **_env_flags(a))  # fmt: skip
+                                 rule=a.rule, **a.env_options())  # fmt: skip
             print(f"wrote {video.path} ({video.frames} frames, {video.steps} steps)")
     return stop.exit_code() if summary["partial"] else 0
 

@@ -73,13 +73,15 @@ from colav_env.atomic import atomic_savefig, atomic_write, atomic_write_json
 from colav_env.config import make_config
 from train import artefacts as art
 from train.cli import check_rule, dataclass_parser, given_fields, parse_into
+from train.env_args import EnvArgs
 
 __all__ = ["Args", "train", "main", "parse_args", "atomic_write_json"]
 
 
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.ppo`` (each field is a ``--flag``)."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.ppo`` (each field is a ``--flag``; the env's
+    from :class:`train.env_args.EnvArgs`)."""
 
     out: str = "runs/ppo"
     """output directory (must be empty or absent for a fresh run, see --overwrite)"""
@@ -93,14 +95,6 @@ class Args:
     [0, 2^32 − 1]; a resumed segment is seeded (seed + agent-steps so far) mod 2^32"""
     n_scenes: int = 16
     """parallel scenes; all their agent slots (N each) share one policy"""
-    n_agents: int = 2
-    """agents per scene N (N > 2: fixed-size observations of the 4 nearest neighbours, so
-    the policy runs at any N)"""
-    scenario: str = "random"
-    """random (crossing paths), circle (N agents on a circle, goals antipodal) or paper"""
-    R: float | None = None
-    """detection radius R_i of every agent [m] (None: the paper's 5.5 m; N > 3 agents need
-    more for a feasible design with the paper's sensing)"""
     crosstalk: float = 0.0
     """the crosstalk share rho the shield's design must tolerate (shields.design(crosstalk=),
     docs/n_agents.md); 0: the default minimax design. The law's only: refused with --rule
@@ -108,21 +102,6 @@ class Args:
     rule: str = "law"
     """the shield's rule (with --shield): law (the paper's eqs. 2-5) or crowd (the crowd rule
     for any N, docs/crowds.md; its design shields.crowd_design)"""
-    obs_neighbours: int | None = None
-    """K, the nearest detected neighbours an observation shows (None: 1 for two agents, 4
-    otherwise); a policy runs at another N only with the same K"""
-    max_cycles: int = 300
-    """policy steps (0.05 s each) before an episode is truncated"""
-    reward_progress: float = 1.0
-    """reward per metre of progress toward the own goal (colav_env.RewardConfig.progress)"""
-    reward_success: float = 10.0
-    """bonus to every agent when all are at their goals (RewardConfig.success)"""
-    reward_collision: float = 20.0
-    """penalty to every agent on a collision (RewardConfig.collision)"""
-    reward_effort: float = 0.0
-    """penalty per unit of squared action norm (RewardConfig.effort)"""
-    reward_time: float = 0.0
-    """penalty per policy step (RewardConfig.time)"""
     time_limit: float | None = None
     """training wall-time budget [s] (None: none): no rollout and update starts that would end
     past it, predicted to take as long as the previous one; a stop is recorded in
@@ -446,7 +425,8 @@ def validate(args: Args) -> None:
 #: implied, so a resumed run whose config.json lacks one gets the default
 ADDED_FIELDS = ("n_agents", "scenario", "R", "reward_progress", "reward_success",
                 "reward_collision", "reward_effort", "reward_time", "time_limit", "crosstalk",
-                "obs_neighbours", "lagrangian", "cost_limit", "lambda_lr", "rule")  # fmt: skip
+                "obs_neighbours", "lagrangian", "cost_limit", "lambda_lr", "rule",
+                "obstacles")  # fmt: skip
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -455,26 +435,8 @@ def _default(f: dataclasses.Field) -> Any:
 
 def env_options(args: Args) -> dict[str, Any]:
     """The env options of ``args`` (``colav_v0.parallel_env(**env_options(args))`` is the
-    training env's scene)."""
-    from colav_env.config import RewardConfig
-
-    opts: dict[str, Any] = {
-        "n_agents": args.n_agents,
-        "scenario": args.scenario,
-        "max_cycles": args.max_cycles,
-        "reward": RewardConfig(
-            progress=args.reward_progress,
-            success=args.reward_success,
-            collision=args.reward_collision,
-            effort=args.reward_effort,
-            time=args.reward_time,
-        ),
-    }
-    if args.R is not None:
-        opts["R"] = args.R
-    if args.obs_neighbours is not None:
-        opts["obs_neighbours"] = args.obs_neighbours
-    return opts
+    training env's scene): :meth:`train.env_args.EnvArgs.env_options`."""
+    return args.env_options()
 
 
 def _json_default(o: Any) -> Any:
