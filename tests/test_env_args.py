@@ -5,10 +5,13 @@ option they cannot honour, and old run records that resume with the flags' defau
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 
 from colav_env.config import EnvConfig, RewardConfig, make_config
+from train import compare_shields as cs
+from train import demo
 from train.cli import dataclass_parser, parse_into
 from train.env_args import EnvArgs, parse_obstacles
 
@@ -62,3 +65,43 @@ def test_the_obstacles_reach_the_env_config():
     config = make_config(**EnvArgs(obstacles="0,0,1.5;4,2,1").env_options())
     assert [(o.centre, o.radius) for o in config.obstacles] == [((0.0, 0.0), 1.5),
                                                                 ((4.0, 2.0), 1.0)]  # fmt: skip
+
+
+# ------------------------------ what a CLI cannot honour, and records written before
+def _parse(module, argv):
+    return parse_into(module.Args, dataclass_parser(module.Args, prog="x", description=""), argv)
+
+
+# ------------------------------ train.compare_shields (and train.demo's record of it)
+def test_compare_shields_refuses_the_head_on_panels_beyond_two_agents(capsys):
+    with pytest.raises(SystemExit) as exc:
+        _parse(cs, ["--n-agents", "4", "--figures", "figs"])
+    assert exc.value.code == 2 and "drop --figures" in capsys.readouterr().err
+    a = _parse(cs, ["--n-agents", "4", "--R", "7", "--max-cycles", "50"])
+    assert make_config(**a.env_options()).n_agents == 4
+    # the head-on panels are the paper's two-agent swap: the run's options but N and scenario
+    head_on = cs.head_on_options(_parse(cs, ["--R", "7", "--scenario", "circle"]))
+    assert head_on["R"] == 7.0 and not {"n_agents", "scenario"} & set(head_on)
+
+
+def test_compare_shields_refuses_an_env_without_a_design_before_any_row(tmp_path):
+    a = _parse(cs, ["--n-agents", "4", "--scenario", "circle", "--json",
+                    str(tmp_path / "c.json")])  # fmt: skip
+    with pytest.raises(ValueError, match="no avoidance design for this env under the paper"):
+        cs.Comparison(a, shields=("none",), sensings=("paper",))
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_a_demo_comparison_recorded_before_the_env_flags_is_kept(tmp_path):
+    cmp = _parse(cs, ["--json", str(tmp_path / "compare_shields.json"), "--max-cycles", "50"])
+    args = json.loads(json.dumps(dataclasses.asdict(cmp)))
+    for f in dataclasses.fields(EnvArgs):
+        if f.name != "max_cycles":  # compare_shields had --max-cycles before
+            del args[f.name]
+    for name in ("compare_shields.md", "compare_error_sweep.png", "compare_head_on.png"):
+        (tmp_path / name).write_text("x")
+    record = tmp_path / "compare_shields.json"
+    record.write_text(json.dumps({"partial": False, "args": args}))
+    assert demo._comparison_complete(tmp_path, cmp)
+    record.write_text(json.dumps({"partial": False, "args": {**args, "R": 7.0}}))
+    assert not demo._comparison_complete(tmp_path, cmp)  # a recorded env flag still counts

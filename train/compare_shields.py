@@ -28,14 +28,15 @@ sensing, goal policy) per shield, and one trajectory panel per shield on the pap
 head-on swap (its Sec. V sensing, goal policy).
 
 Every input is checked before the first episode: each ``--model``/``--lagrangian`` path
-exists, loads (format, metadata, tensors) and acts on this env's observations, and the
-output paths are usable; a bad one exits 2 with one line. The JSON is written at the start
-and again as each row (and sweep point, and figure) finishes, atomically, with
-``"partial": true`` and the ``"missing"`` parts until the run is complete (``--md`` alike,
-with a PARTIAL line). SIGINT (Ctrl-C) and SIGTERM stop the run like ``train.evaluate``: the
-finished rows stay written, one line on stderr, exit status 128 + the signal (130, 143).
-While it runs the JSON is locked (``JSON.lock``, :mod:`train.rundir`): a second comparison
-into the same file is refused.
+exists, loads (format, metadata, tensors) and acts on this env's observations, the output
+paths are usable and the env (the :class:`train.env_args.EnvArgs` flags: ``--n-agents``,
+``--scenario``, ``--R``, ...) has an avoidance design under every sensing; a bad one exits 2
+with one line. The JSON is written at the start and again as each row (and sweep point, and
+figure) finishes, atomically, with ``"partial": true`` and the ``"missing"`` parts until the
+run is complete (``--md`` alike, with a PARTIAL line). SIGINT (Ctrl-C) and SIGTERM stop the
+run like ``train.evaluate``: the finished rows stay written, one line on stderr, exit status
+128 + the signal (130, 143). While it runs the JSON is locked (``JSON.lock``,
+:mod:`train.rundir`): a second comparison into the same file is refused.
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ from shields.cbf import VARIANTS, cbf_controller
 from shields.shield import checked_controller, design_for, hypothesis_problems
 from train import evaluate as ev
 from train.cli import Interrupts, dataclass_parser, parse_into
+from train.env_args import EnvArgs
 from train.rundir import PartialRecord, RunLock
 
 __all__ = ["SHIELDS", "SENSINGS", "Args", "compare", "main", "controller_for", "sensing_config",
@@ -325,8 +327,10 @@ def figure_head_on(path: Path, shields: Sequence[str], *, seed: int, **env_kwarg
 
 # ---------------------------------------------------------------------- CLI
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.compare_shields``."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.compare_shields`` (the env's from
+    :class:`train.env_args.EnvArgs`: every row, the sweep and, but for N and the scenario,
+    the head-on panels run that env)."""
 
     episodes: int = 1000
     """episodes per row"""
@@ -337,7 +341,8 @@ class Args:
     md: str | None = None
     """also write the markdown table here"""
     figures: str | None = None
-    """also draw the error-scale sweep and the head-on panels into this directory"""
+    """also draw the error-scale sweep and the head-on panels (the paper's two-agent swap:
+    N = 2 only) into this directory"""
     model: tuple[str, ...] = ()
     """trained policies as NAME=PATH (a train.ppo run directory or its policy.safetensors; an
     SB3 .zip needs --trust-pickle)"""
@@ -347,12 +352,11 @@ class Args:
     """episodes per point of the error-scale sweep (with --figures)"""
     sweep_scales: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 3.0)
     """sensing-error scales of the sweep, relative to the designed Δ"""
-    max_cycles: int = 300
-    """policy steps per episode"""
     trust_pickle: bool = False
     """allow loading pickled (SB3 .zip) models, which can run code"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         for name in ("episodes", "sweep_episodes", "max_cycles"):
             if getattr(self, name) < 1:
                 raise ValueError(
@@ -361,6 +365,9 @@ class Args:
         if not self.sweep_scales or not all(math.isfinite(x) and x >= 0
                                             for x in self.sweep_scales):  # fmt: skip
             raise ValueError(f"--sweep-scales must be finite and >= 0, got {self.sweep_scales}")
+        if self.figures is not None and self.n_agents != 2:
+            raise ValueError(f"--figures draws the paper's head-on swap of two agents beside the "
+                             f"sweep; with --n-agents {self.n_agents} drop --figures")  # fmt: skip
         names: list[str] = []
         for spec in self.model:
             if "=" not in spec or not spec.split("=", 1)[0] or not spec.split("=", 1)[1]:
@@ -421,7 +428,7 @@ def check_inputs(args: Args) -> dict[str, str]:
             raise ValueError(f"{flag} {value}: a directory, not a file")
         if not want_dir and path.parent.exists() and not path.parent.is_dir():
             raise ValueError(f"{flag} {value}: {path.parent} is a file, not a directory")
-    config = make_config(max_cycles=args.max_cycles)
+    config = make_config(**args.env_options())
     models = dict(spec.split("=", 1) for spec in args.model)
     for name, path in models.items():
         _check_policy(f"--model {name}={path}", path, config, args.seed, args.trust_pickle)
@@ -444,6 +451,13 @@ class Comparison:
         self.args = args
         self.shields, self.sensings = tuple(shields), tuple(sensings)
         self.models = check_inputs(args)
+        base = make_config(**args.env_options())
+        for sensing in self.sensings:  # each sensing's rows count Ω of its avoidance design
+            try:
+                design_for(sensing_config(base, sensing))
+            except ValueError as exc:  # shields.InfeasibleDesignError
+                raise ValueError(f"no avoidance design for this env under the {sensing} "
+                                 f"sensing (its rows' Ω): {exc}") from None  # fmt: skip
         plan = row_plan(shields=shields, sensings=sensings, policies=(*POLICIES, *self.models),
                         lagrangian=bool(args.lagrangian))  # fmt: skip
         if args.figures:
@@ -489,8 +503,8 @@ class Comparison:
 
             compare(episodes=args.episodes, seed=args.seed, models=self.models,
                     lagrangian=args.lagrangian, trust_pickle=args.trust_pickle,
-                    max_cycles=args.max_cycles, on_row=on_row, shields=self.shields,
-                    sensings=self.sensings)  # fmt: skip
+                    on_row=on_row, shields=self.shields, sensings=self.sensings,
+                    **args.env_options())  # fmt: skip
             if args.figures:
                 fig_dir = Path(args.figures)
                 fig_dir.mkdir(parents=True, exist_ok=True)
@@ -502,14 +516,22 @@ class Comparison:
 
                 points = error_sweep(episodes=args.sweep_episodes, seed=args.seed,
                                      scales=args.sweep_scales, shields=self.shields,
-                                     max_cycles=args.max_cycles, on_point=on_point)  # fmt: skip
+                                     on_point=on_point, **args.env_options())  # fmt: skip
                 ev.figure_error_sweep(fig_dir / FIGURES[0], points, SWEEP_PANELS)
                 rec.done(f"figure {FIGURES[0]}")
-                figure_head_on(fig_dir / FIGURES[1], self.shields, seed=args.seed)
+                figure_head_on(
+                    fig_dir / FIGURES[1], self.shields, seed=args.seed, **head_on_options(args)
+                )
                 rec.done(f"figure {FIGURES[1]}")
             rec.write(wall_s=time.perf_counter() - t0)
             self._write_md()
         return {**rec.fields, "partial": rec.partial, "missing": rec.missing}
+
+
+def head_on_options(args: Args) -> dict[str, Any]:
+    """The env options of the head-on panels: the run's, but for N and the scenario (the
+    panels are the paper's two-agent swap, :func:`figure_head_on`)."""
+    return {k: v for k, v in args.env_options().items() if k not in ("n_agents", "scenario")}
 
 
 #: the figures of ``--figures``, in the order they are drawn

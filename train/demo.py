@@ -52,6 +52,7 @@ from colav_env import make_config
 from colav_env.atomic import atomic_savefig, atomic_write_text
 from train import evaluate as ev
 from train.cli import Interrupts, dataclass_parser, deferred_signals, given_fields, parse_into
+from train.env_args import EnvArgs
 from train.rundir import (
     PartialRecord,
     RunLock,
@@ -525,9 +526,12 @@ def _comparison_complete(out: Path, cmp) -> bool:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return False
     want = json.loads(json.dumps(dataclasses.asdict(cmp)))
+    got = data.get("args") if isinstance(data, dict) else None
+    if isinstance(got, dict):  # recorded before compare_shields took the env flags: defaults
+        got = {**json.loads(json.dumps(dataclasses.asdict(EnvArgs()))), **got}
     files = ("compare_shields.md", "compare_error_sweep.png", "compare_head_on.png")
     return (isinstance(data, dict) and data.get("partial") is False
-            and data.get("args") == want and all((out / f).is_file() for f in files))  # fmt: skip
+            and got == want and all((out / f).is_file() for f in files))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
