@@ -11,7 +11,8 @@ import pytest
 
 from colav_env.config import EnvConfig, RewardConfig, make_config
 from train import compare_shields as cs
-from train import demo
+from train import demo, rundir
+from train import n_agents as exp
 from train.cli import dataclass_parser, parse_into
 from train.env_args import EnvArgs, parse_obstacles
 
@@ -105,3 +106,39 @@ def test_a_demo_comparison_recorded_before_the_env_flags_is_kept(tmp_path):
     assert demo._comparison_complete(tmp_path, cmp)
     record.write_text(json.dumps({"partial": False, "args": {**args, "R": 7.0}}))
     assert not demo._comparison_complete(tmp_path, cmp)  # a recorded env flag still counts
+
+
+# ------------------------------------------------------------------ train.n_agents
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--n-agents", "8"], "trains at --train-n and evaluates at every --eval-n"),
+        (["--scenario", "random"], "runs the circle only"),
+    ],
+)
+def test_the_n_agent_experiment_refuses_n_and_the_scenario(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _parse(exp, argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_n_agent_experiment_takes_the_other_env_flags_at_every_n():
+    a = _parse(exp, ["--R", "8", "--reward-time", "0.1", "--obs-neighbours", "2"])
+    opts = exp.env_options(a, 16, 800)
+    assert (opts["n_agents"], opts["max_cycles"], opts["scenario"]) == (16, 800, "circle")
+    assert (opts["R"], opts["obs_neighbours"], opts["reward"].time) == (8.0, 2, 0.1)
+    trained = exp.ppo_args(a, shield=True, timesteps=10, time_limit=None)
+    assert trained.env_options() == exp.env_options(a, a.train_n, a.max_cycles)
+
+
+def test_an_n_agent_run_recorded_before_the_env_flags_resumes(tmp_path):
+    saved = json.loads(json.dumps(dataclasses.asdict(exp.Args())))  # as summary.json holds it
+    for name in exp.ADDED_FIELDS:
+        del saved[name]
+    got = rundir.resumed_args(exp.Args, exp.Args(resume=True), {"resume"},
+                              exp.with_added_fields(saved), may_change=exp.RESUME_MAY_CHANGE,
+                              source=tmp_path / "summary.json")  # fmt: skip
+    assert got == exp.Args(resume=True)
+    with pytest.raises(ValueError, match="args lack 'n_agents'"):  # the record as it is
+        rundir.resumed_args(exp.Args, exp.Args(resume=True), {"resume"}, saved,
+                            may_change=exp.RESUME_MAY_CHANGE, source=tmp_path)  # fmt: skip

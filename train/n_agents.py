@@ -91,10 +91,11 @@ from pathlib import Path
 from typing import Any
 
 from colav_env.atomic import atomic_write_text
-from colav_env.config import RewardConfig, make_config
+from colav_env.config import make_config
 from train import evaluate as ev
 from train import ppo
 from train.cli import Interrupts, check_rule, dataclass_parser, given_fields, parse_into
+from train.env_args import EnvArgs
 from train.rundir import (
     PartialRecord,
     RunLock,
@@ -133,8 +134,11 @@ TUNING = (
 
 
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.n_agents`` (each field is a ``--flag``)."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.n_agents`` (each field is a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`, five of them with this experiment's own
+    defaults: N and the scenario are fixed by the experiment, R, K and the horizon are its
+    choices)."""
 
     out: str = "results/n_agents"
     """output directory (its training runs are replaced)"""
@@ -154,6 +158,13 @@ class Args:
     """evaluation episodes run in parallel"""
     unshielded: bool = True
     """also train without the shield (same hyperparameters, seed and agent-steps)"""
+    # EnvArgs' n_agents (2), scenario (random), R (None), obs_neighbours (None) and
+    # max_cycles (300) overridden: the experiment's own N, scenario, R, K and horizon
+    n_agents: int | None = None
+    """not used: the experiment trains at --train-n and evaluates at every --eval-n (refused
+    if given)"""
+    scenario: str = "circle"
+    """the circle, the only scenario of the experiment (another is refused)"""
     R: float = 7.0
     """detection radius R_i of every agent [m]"""
     crosstalk: float = 0.1
@@ -165,7 +176,7 @@ class Args:
     obs_neighbours: int = 3
     """K, neighbour slots of the observation (the same at every N)"""
     max_cycles: int = 400
-    """policy steps per training episode (20 s)"""
+    """policy steps (0.05 s each) per training episode (20 s)"""
     timesteps: int = 2_000_000
     """training agent-steps of the shielded run (unless the time limit ends it first)"""
     time_limit: float = 900.0
@@ -193,16 +204,6 @@ class Args:
     """entropy bonus"""
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     """hidden layer sizes of the policy and value networks"""
-    reward_progress: float = 1.0
-    """reward per metre of progress toward the own goal"""
-    reward_success: float = 10.0
-    """bonus to every agent when all are at their goals"""
-    reward_collision: float = 20.0
-    """penalty to every agent on a collision"""
-    reward_effort: float = 0.0
-    """penalty per unit of squared action norm"""
-    reward_time: float = 0.0
-    """penalty per policy step"""
     threads: int = 1
     """torch threads in training"""
     progress: bool = False
@@ -214,6 +215,13 @@ class Args:
     """let a fresh run delete an earlier run's outputs in --out"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_agents is not None:
+            raise ValueError(f"--n-agents {self.n_agents}: the experiment trains at --train-n "
+                             "and evaluates at every --eval-n; give those instead")  # fmt: skip
+        if self.scenario != "circle":
+            raise ValueError(f"--scenario {self.scenario}: the experiment runs the circle only "
+                             "(train.ppo and train.evaluate take any scenario)")  # fmt: skip
         if len(self.eval_max_cycles) != len(self.eval_n):
             raise ValueError(
                 f"--eval-max-cycles needs one value per --eval-n ({len(self.eval_n)}), got "
@@ -251,12 +259,16 @@ class Args:
 
 #: the law's crosstalk share by default (:attr:`Args.crosstalk`; unused by the crowd rule)
 CROSSTALK_DEFAULT = Args.crosstalk
+#: the Args fields added after the first recorded runs, with what those runs implied (a
+#: resumed run whose summary.json lacks one gets this value)
+ADDED_FIELDS = {"rule": "law", "n_agents": None, "scenario": "circle", "obstacles": None}
 
 
-def _reward(a: Args) -> RewardConfig:
-    return RewardConfig(progress=a.reward_progress, success=a.reward_success,
-                        collision=a.reward_collision, effort=a.reward_effort,
-                        time=a.reward_time)  # fmt: skip
+def with_added_fields(saved: Any) -> Any:
+    """A run's recorded ``args`` with each of :data:`ADDED_FIELDS` it lacks at the value the
+    run implied (anything but a JSON object is returned as it is, for
+    :func:`train.rundir.resumed_args` to refuse)."""
+    return {**ADDED_FIELDS, **saved} if isinstance(saved, dict) else saved
 
 
 def ppo_args(a: Args, *, shield: bool, timesteps: int, time_limit: float | None) -> ppo.Args:
@@ -276,9 +288,9 @@ def ppo_args(a: Args, *, shield: bool, timesteps: int, time_limit: float | None)
 
 
 def env_options(a: Args, n_agents: int, max_cycles: int) -> dict[str, Any]:
-    """The evaluation env at ``n_agents``: the training env's options but N and horizon."""
-    return {"n_agents": n_agents, "scenario": "circle", "R": a.R, "max_cycles": max_cycles,
-            "obs_neighbours": a.obs_neighbours, "reward": _reward(a)}  # fmt: skip
+    """The env at ``n_agents`` agents and ``max_cycles`` steps: the shared options
+    (:meth:`train.env_args.EnvArgs.env_options`) with this N and horizon."""
+    return {**a.env_options(), "n_agents": n_agents, "max_cycles": max_cycles}
 
 
 def _train(args: ppo.Args) -> dict[str, Any]:
@@ -351,9 +363,7 @@ class Experiment:
             if self.a.resume:
                 source = out / "summary.json"
                 old = read_record(source)
-                saved = old.get("args")
-                if isinstance(saved, dict):
-                    saved.setdefault("rule", "law")  # recorded before --rule: the law's run
+                saved = with_added_fields(old.get("args"))
                 self.a = resumed_args(Args, self.a, self.flags, saved,
                                       may_change=RESUME_MAY_CHANGE, source=source)  # fmt: skip
                 (out / "summary.md").unlink(missing_ok=True)  # written again at the end
