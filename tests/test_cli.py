@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import pytest
 
+from colav_env.config import make_config
 from train.cli import dataclass_parser, given_fields, parse_into
+from train.env_args import EnvArgs
 
 #: each train CLI, and the package its module needs at import time (beyond the core's)
 CLIS = {
@@ -23,7 +27,7 @@ CLIS = {
     "n_agents": None,
     "reproduce_paper": None,
     "rllib_ppo": None,
-    "torchrl_mappo": "torchrl",
+    "torchrl_mappo": None,  # torch and TorchRL are imported where it trains
     "benchmarl_task": "benchmarl",
 }
 
@@ -101,3 +105,72 @@ def test_dataclass_parser_makes_a_flag_of_each_field_type(capsys):
 def test_a_field_without_a_docstring_is_refused():
     with pytest.raises(TypeError, match="Undocumented.x has no docstring"):
         dataclass_parser(Undocumented, prog="x", description="")
+
+
+# ------------------------------------------------------------------ one set of env flags
+#: the CLIs whose env flags are train.env_args.EnvArgs' (issue 20)
+ENV_CLIS = ("ppo", "evaluate", "certify", "compare_shields", "n_agents", "rllib_ppo",
+            "torchrl_mappo", "benchmarl_task")  # fmt: skip
+#: the documented per-CLI defaults that differ from EnvArgs' (each CLI says why at the field):
+#: certify's short episodes; the N-agent experiment's fixed N and scenario (refused if given)
+#: and its own R, K and horizon
+OVERRIDES = {
+    "certify": {"max_cycles": 100},
+    "n_agents": {"n_agents": None, "scenario": "circle", "R": 7.0, "obs_neighbours": 3,
+                 "max_cycles": 400},
+}  # fmt: skip
+
+
+def _actions(cls) -> dict[str, object]:
+    parser = dataclass_parser(cls, prog="x", description="")
+    return {a.dest: a for a in parser._actions if a.dest != "help"}
+
+
+@pytest.mark.parametrize("name", ENV_CLIS)
+def test_every_env_cli_has_every_env_flag_with_the_shared_default_and_type(name):
+    if CLIS[name]:
+        pytest.importorskip(CLIS[name])
+    args = importlib.import_module(f"train.{name}").Args
+    assert issubclass(args, EnvArgs)
+    shared, mine = _actions(EnvArgs), _actions(args)
+    overrides = OVERRIDES.get(name, {})
+    for dest, want in shared.items():
+        got = mine[dest]
+        assert got.option_strings == want.option_strings
+        assert (got.type, got.nargs, got.choices, got.metavar) == (
+            want.type, want.nargs, want.choices, want.metavar
+        ), dest  # fmt: skip
+        assert got.default == overrides.get(dest, want.default), f"{name} --{dest}"
+    assert all(v != shared[d].default for d, v in overrides.items())  # each a real override
+    assert args().env_options().keys() >= {"scenario", "max_cycles", "reward"}
+
+
+ENV_ARGV = ["--n-agents", "8", "--scenario", "circle", "--R", "7", "--obs-neighbours", "3",
+            "--max-cycles", "123", "--reward-collision", "50", "--reward-time", "0.01"]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["rllib_ppo", "torchrl_mappo"])
+def test_the_env_flags_reach_the_env_config_of_rllib_and_torchrl(name):
+    """The N > 2 settings (R = 7 m, K = 3, rewards) could not be given to these two: they
+    took N, the scenario and the horizon alone."""
+    module = importlib.import_module(f"train.{name}")
+    args = module.parse_args(ENV_ARGV)  # checked against the env's config too
+    config = make_config(**module.env_options(args))
+    assert config.n_agents == 8 and config.scenario == "circle" and config.max_cycles == 123
+    assert {a.R for a in config.agents} == {7.0} and config.obs_neighbours == 3
+    assert (config.reward.collision, config.reward.time) == (50.0, 0.01)
+    assert config.reward.progress == EnvArgs.reward_progress  # the rest at their defaults
+    with pytest.raises(ValueError, match="paper"):
+        module.parse_args(["--n-agents", "3", "--scenario", "paper"])  # the env's own check
+
+
+def test_the_rllib_and_torchrl_clis_parse_without_ray_or_torch():
+    """``--help`` and the env options of these CLIs need neither Ray nor torch / TorchRL."""
+    code = (
+        "import sys, train.rllib_ppo as r, train.torchrl_mappo as t; "
+        "t.env_options(t.parse_args(['--R', '7'])); r.env_options(r.parse_args([])); "
+        "print(sorted(m for m in ('ray', 'torch', 'torchrl') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[1])  # fmt: skip
+    assert out.stdout.strip() == "[]", out.stderr

@@ -45,6 +45,7 @@ from torchrl.envs import EnvBase
 from colav_env.config import make_config
 from colav_env.torchrl import make_env, rollout_metrics
 from train.cli import dataclass_parser, parse_into
+from train.env_args import EnvArgs
 
 __all__ = ["ColavTask", "ColavTaskClass", "DEFAULT_CONFIG", "Args", "run", "main"]
 
@@ -156,8 +157,9 @@ class ColavTask(Task):
 
 # ------------------------------------------------------------------ a short experiment
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.benchmarl_task`` (each field a ``--flag``)."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.benchmarl_task`` (each field a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`)."""
 
     out: str = "runs/benchmarl"
     """folder the experiment folder is created in (BenchMARL's save_folder)"""
@@ -175,12 +177,6 @@ class Args:
     """on-policy minibatch size (off-policy: the train batch size)"""
     minibatch_iters: int = 10
     """on-policy optimisation passes per batch (off-policy: optimiser steps)"""
-    max_cycles: int = 300
-    """policy steps before an episode is truncated"""
-    n_agents: int = 2
-    """agents per env (N >= 2; the paper's 2 by default)"""
-    scenario: str = "random"
-    """starting states: random, circle, or paper (N = 2 only)"""
     evaluation_episodes: int = 2
     """episodes of each evaluation (0 disables evaluation)"""
     seed: int = 0
@@ -220,8 +216,8 @@ def run(args: Args):
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     torch.set_num_threads(args.threads)
     algorithm = getattr(algorithms, f"{args.algorithm.capitalize()}Config").get_from_yaml()
-    options = {"max_cycles": args.max_cycles, "n_agents": args.n_agents, "scenario": args.scenario}
-    _env_config(options)  # a bad --n-agents or --scenario fails here, naming the option
+    options = args.env_options()
+    _env_config(options)  # a bad env flag (--n-agents, --scenario, ...) fails here, naming it
     task = (ColavTask.COLAV_SHIELDED if args.shield else ColavTask.COLAV).get_task(options)
     cfg = ExperimentConfig.get_from_yaml()
     cfg.max_n_frames = args.frames

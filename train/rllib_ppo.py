@@ -54,6 +54,7 @@ import numpy as np
 
 from colav_env.atomic import atomic_write_json
 from train.cli import dataclass_parser, parse_into
+from train.env_args import EnvArgs
 
 __all__ = [
     "Args",
@@ -75,8 +76,9 @@ POLICY = "shared"
 
 
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.rllib_ppo`` (each field is a ``--flag``)."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.rllib_ppo`` (each field is a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`)."""
 
     out: str = "runs/rllib_ppo"
     """output directory"""
@@ -89,12 +91,6 @@ class Args:
     """training iterations (each samples ``train_batch_size`` env steps, then updates)"""
     seed: int = 0
     """seed of the env runners' scenes, the policy initialisation and PPO's sampling"""
-    max_cycles: int = 300
-    """policy steps (0.05 s each) before an episode is truncated"""
-    n_agents: int = 2
-    """agents per env (N >= 2; the paper's 2 by default)"""
-    scenario: str = "random"
-    """starting states: random, circle, or paper (N = 2 only)"""
     num_env_runners: int = 1
     """remote sampling actors (1 CPU each); 0 samples in the driver"""
     num_envs_per_env_runner: int = 1
@@ -159,12 +155,13 @@ def validate(args: Args) -> None:
         raise ValueError(f"--entropy-coeff must be >= 0, got {args.entropy_coeff}")
     from colav_env.config import make_config
 
-    make_config(**env_options(args))  # --n-agents and --scenario checked by the env's config
+    make_config(**env_options(args))  # the env flags checked by the env's config
 
 
 def env_options(args: Args) -> dict[str, Any]:
-    """The ``colav_v0.parallel_env`` options of the run's envs (``env_config`` less ``shield``)."""
-    return {"n_agents": args.n_agents, "scenario": args.scenario, "max_cycles": args.max_cycles}
+    """The ``colav_v0.parallel_env`` options of the run's envs (``env_config`` less ``shield``):
+    :meth:`train.env_args.EnvArgs.env_options`."""
+    return args.env_options()
 
 
 # ---------------------------------------------------------------------- the env
@@ -377,8 +374,10 @@ class RLlibPolicy:
 
 
 def _trained_options(checkpoint: Path, n_agents: int | None) -> dict[str, Any]:
-    """The env options that shape a checkpoint's observation filters (``n_agents``):
-    ``n_agents`` if given, else from the ``config.json`` :func:`train` wrote beside it."""
+    """The env options that shape a checkpoint's observation filters: ``n_agents`` if given,
+    else the run's env options (:class:`train.env_args.EnvArgs`: N, K, the obstacles, ...)
+    from the ``config.json`` :func:`train` wrote beside it, their defaults for a run recorded
+    before they were flags."""
     if n_agents is not None:
         return {"n_agents": int(n_agents)}
     cfg_path = checkpoint.parent / "config.json"
@@ -390,7 +389,8 @@ def _trained_options(checkpoint: Path, n_agents: int | None) -> dict[str, Any]:
     import json
 
     args = json.loads(cfg_path.read_text()).get("args", {})
-    return {"n_agents": int(args.get("n_agents", 2))}  # runs before --n-agents had 2
+    env = {f.name: args[f.name] for f in dataclasses.fields(EnvArgs) if f.name in args}
+    return EnvArgs(**env).env_options()
 
 
 def train(args: Args) -> Path:

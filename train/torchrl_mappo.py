@@ -29,36 +29,30 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
-from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.envs import EnvBase, RewardSum, SerialEnv, TransformedEnv
-from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, TanhNormal
-from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from typing import TYPE_CHECKING
 
 from colav_env.atomic import atomic_write, atomic_write_json
 from colav_env.config import make_config
-from colav_env.torchrl import GROUP, env_factory, rollout_metrics
-from shields import design_for
-from shields.torchrl import env_factory as shielded_env_factory
 from train.cli import dataclass_parser, parse_into
+from train.env_args import EnvArgs
+
+if TYPE_CHECKING:  # torch and TorchRL are imported where they run: --help stays cheap
+    from tensordict.nn import TensorDictModule
+    from torchrl.envs import EnvBase
+    from torchrl.modules import ProbabilisticActor
 
 __all__ = ["Args", "parse_args", "env_options", "make_actor", "make_critic", "train", "main"]
 
-OBS = (GROUP, "observation")
-ACTION = (GROUP, "action")
-LOG_PROB = (GROUP, "action_log_prob")
-VALUE = (GROUP, "state_value")
 LOSSES = ("loss_objective", "loss_critic", "loss_entropy")
+#: the agents' entries the networks and the loss read and write, under
+#: ``colav_env.torchrl.GROUP`` (their keys are ``(GROUP, name)``)
+OBS, ACTION, LOG_PROB, VALUE = "observation", "action", "action_log_prob", "state_value"
 
 
 @dataclass(frozen=True)
-class Args:
-    """Command-line arguments of ``python -m train.torchrl_mappo`` (each field a ``--flag``)."""
+class Args(EnvArgs):
+    """Command-line arguments of ``python -m train.torchrl_mappo`` (each field a ``--flag``; the
+    env's from :class:`train.env_args.EnvArgs`)."""
 
     out: str = "runs/torchrl_mappo"
     """output directory"""
@@ -68,18 +62,12 @@ class Args:
     """IPPO: a decentralised critic on each agent's observation instead of MAPPO's on the state"""
     frames: int = 200_000
     """total env steps to collect (one frame = one policy step of all agents)"""
-    n_agents: int = 2
-    """agents per env (N >= 2; the paper's 2 by default)"""
-    scenario: str = "random"
-    """starting states: random, circle, or paper (N = 2 only)"""
     seed: int = 0
     """seed of torch (networks, sampling) and of the envs (TorchRL derives one per env)"""
     n_envs: int = 4
     """envs stepped one after the other (SerialEnv) by the collector"""
     frames_per_batch: int = 4_000
     """frames collected per iteration (a multiple of --n-envs)"""
-    max_cycles: int = 300
-    """policy steps (0.05 s each) before an episode is truncated"""
     epochs: int = 10
     """optimisation passes over each batch"""
     minibatch_size: int = 500
@@ -115,7 +103,7 @@ def validate(args: Args) -> None:
     for name in ("frames", "n_envs", "frames_per_batch", "max_cycles", "epochs", "threads"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    make_config(**env_options(args))  # --n-agents and --scenario checked by the env's config
+    make_config(**env_options(args))  # the env flags checked by the env's config
     if args.frames_per_batch % args.n_envs:
         raise ValueError(
             f"--frames-per-batch {args.frames_per_batch} must be a multiple of "
@@ -140,9 +128,15 @@ def make_actor(env: EnvBase, hidden: int) -> ProbabilisticActor:
     Reads ``(GROUP, "observation")`` (…, N, 3n+3); writes ``(GROUP, "action")`` (…, N, n)
     and its log-probability ``(GROUP, "action_log_prob")`` (…, N).
     """
-    n_agents = env.observation_spec[OBS].shape[-2]
-    obs_dim = env.observation_spec[OBS].shape[-1]
-    action_spec = env.full_action_spec_unbatched[ACTION]
+    from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torch import nn
+    from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+
+    from colav_env.torchrl import GROUP
+
+    n_agents = env.observation_spec[GROUP, OBS].shape[-2]
+    obs_dim = env.observation_spec[GROUP, OBS].shape[-1]
+    action_spec = env.full_action_spec_unbatched[GROUP, ACTION]
     net = nn.Sequential(
         MultiAgentMLP(
             n_agent_inputs=obs_dim,
@@ -156,35 +150,42 @@ def make_actor(env: EnvBase, hidden: int) -> ProbabilisticActor:
         ),
         NormalParamExtractor(),  # (loc, softplus scale)
     )
-    module = TensorDictModule(net, in_keys=[OBS], out_keys=[(GROUP, "loc"), (GROUP, "scale")])
+    module = TensorDictModule(net, in_keys=[(GROUP, OBS)],
+                              out_keys=[(GROUP, "loc"), (GROUP, "scale")])  # fmt: skip
     return ProbabilisticActor(
         module,
         spec=action_spec,
         in_keys=[(GROUP, "loc"), (GROUP, "scale")],
-        out_keys=[ACTION],
+        out_keys=[(GROUP, ACTION)],
         distribution_class=TanhNormal,
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
         return_log_prob=True,
-        log_prob_key=LOG_PROB,
+        log_prob_key=(GROUP, LOG_PROB),
     )
 
 
-class _PerAgentHeads(nn.Module):
+def _per_agent_heads(state_dim: int, n_agents: int, hidden: int):
     """An MLP on the global state with one value per agent: (…, S) → (…, N, 1)."""
+    import torch
+    from torch import nn
+    from torchrl.modules import MLP
 
-    def __init__(self, state_dim: int, n_agents: int, hidden: int) -> None:
-        super().__init__()
-        self.n_agents = n_agents
-        self.mlp = MLP(
-            in_features=state_dim,
-            out_features=n_agents,
-            depth=2,
-            num_cells=hidden,
-            activation_class=nn.Tanh,
-        )
+    class PerAgentHeads(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.n_agents = n_agents
+            self.mlp = MLP(
+                in_features=state_dim,
+                out_features=n_agents,
+                depth=2,
+                num_cells=hidden,
+                activation_class=nn.Tanh,
+            )
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return self.mlp(state).unsqueeze(-1)
+        def forward(self, state: torch.Tensor) -> torch.Tensor:
+            return self.mlp(state).unsqueeze(-1)
+
+    return PerAgentHeads()
 
 
 def make_critic(env: EnvBase, hidden: int, ippo: bool) -> TensorDictModule:
@@ -192,10 +193,16 @@ def make_critic(env: EnvBase, hidden: int, ippo: bool) -> TensorDictModule:
 
     Writes ``(GROUP, "state_value")`` (…, N, 1).
     """
-    n_agents = env.observation_spec[OBS].shape[-2]
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+    from torchrl.modules import MultiAgentMLP
+
+    from colav_env.torchrl import GROUP
+
+    n_agents = env.observation_spec[GROUP, OBS].shape[-2]
     if ippo:
         net = MultiAgentMLP(
-            n_agent_inputs=env.observation_spec[OBS].shape[-1],
+            n_agent_inputs=env.observation_spec[GROUP, OBS].shape[-1],
             n_agent_outputs=1,
             n_agents=n_agents,
             centralized=False,
@@ -204,19 +211,32 @@ def make_critic(env: EnvBase, hidden: int, ippo: bool) -> TensorDictModule:
             num_cells=hidden,
             activation_class=nn.Tanh,
         )
-        return TensorDictModule(net, in_keys=[OBS], out_keys=[VALUE])
-    net = _PerAgentHeads(env.observation_spec["state"].shape[-1], n_agents, hidden)
-    return TensorDictModule(net, in_keys=["state"], out_keys=[VALUE])
+        return TensorDictModule(net, in_keys=[(GROUP, OBS)], out_keys=[(GROUP, VALUE)])
+    net = _per_agent_heads(env.observation_spec["state"].shape[-1], n_agents, hidden)
+    return TensorDictModule(net, in_keys=["state"], out_keys=[(GROUP, VALUE)])
 
 
 # ------------------------------------------------------------------ training
 def env_options(args: Args) -> dict:
-    """The ``colav_v0.parallel_env`` options of every env of the run."""
-    return {"n_agents": args.n_agents, "scenario": args.scenario, "max_cycles": args.max_cycles}
+    """The ``colav_v0.parallel_env`` options of every env of the run:
+    :meth:`train.env_args.EnvArgs.env_options`."""
+    return args.env_options()
 
 
 def train(args: Args) -> dict:
     """Train, save ``policy.pt`` and ``metrics.json`` into ``args.out``; returns the metrics."""
+    import torch
+    from torch import nn
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+    from torchrl.envs import RewardSum, SerialEnv, TransformedEnv
+    from torchrl.objectives import ClipPPOLoss, ValueEstimators
+
+    from colav_env.torchrl import GROUP, env_factory, rollout_metrics
+    from shields import design_for
+    from shields.torchrl import env_factory as shielded_env_factory
+
     validate(args)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -269,9 +289,9 @@ def train(args: Args) -> dict:
     # the env gives per-agent reward, done and terminated: the advantage is per agent too
     loss_module.set_keys(
         reward=(GROUP, "reward"),
-        action=ACTION,
-        sample_log_prob=LOG_PROB,
-        value=VALUE,
+        action=(GROUP, ACTION),
+        sample_log_prob=(GROUP, LOG_PROB),
+        value=(GROUP, VALUE),
         done=(GROUP, "done"),
         terminated=(GROUP, "terminated"),
     )
