@@ -30,10 +30,17 @@ agent i with speed bound η_i, damping k_i, μ̄_i = μ_i/2 and the env's hold h
   objective and any sensing within Δ_i, and that it implies ‖q_i(t) − q_j(t)‖ > r_g at every
   instant, between samples too. No neighbour velocity is read, and nothing can be
   infeasible.
+- **static obstacles** B(c, ρ) (:mod:`colav_env.topology`; the rule reads which slot holds
+  one from the neighbour table): a neighbour that never moves, d_j = 0, with its radius in
+  the sweep's place — clear B(ĉ, Δ_i + ρ + r_g), recede from B(ĉ, Δ_i + ρ). The same
+  induction keeps every agent's tube, hence the agent, more than r_g from every obstacle's
+  surface (``docs/crowds.md``, static obstacles).
 
 Design conditions (:func:`crowd_design`, refused with the values): k_i h ≤ 1 (the discrete
 Lemma 3.1 and a braking direction that does not flip), r_g ≥ r*, and
-R_i > d_i + max_j d_j + r_g (an undetected neighbour is cleared whatever either agent does).
+R_i > d_i + max_j d_j + r_g (an undetected neighbour is cleared whatever either agent does);
+with obstacles also R_i > d_i + r_g (:meth:`CrowdDesign.obstacle_problems`; implied by the
+previous one for N ≥ 2).
 
 The rule runs on the controller interface (:mod:`colav_env.controller`), so the PettingZoo
 env (:class:`CrowdShield`), the SB3 VecEnv (``shields.make_vec_env(rule="crowd")``) and every
@@ -43,17 +50,23 @@ two rules are separate and no combined guarantee is claimed.
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import math
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from colav_env._jit import renamed
 from colav_env.config import EnvConfig
 from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, REDUCE_MIN, Controller, control_function
-from colav_env.sensing_terms import neighbour
+from colav_env.topology import AGENT, topology
 from shields.conditions import InfeasibleDesignError
 from shields.shield import _config_of, shielded_flags, unshielded_base
 
@@ -78,8 +91,8 @@ CROWD_SLACK = 1e-9
 #: was not taken as it was, the fraction on which the agent braked, the largest
 #: ‖w − u^o‖/μ̄_i, whether a neighbour was near (its check could fail) at any substep, and
 #: whether the certificate held at every substep (every detected neighbour measured farther
-#: than r_g − Δ_i: the invariant's consequence, false only if a hypothesis failed; never for
-#: an unshielded agent)
+#: than r_g − Δ_i, an obstacle's surface too: the invariant's consequence, false only if a
+#: hypothesis failed; never for an unshielded agent)
 CROWD_INFO = ("shield_active", "braking", "intervention", "in_conflict", "certified")
 CROWD_REDUCE = (REDUCE_MEAN, REDUCE_MEAN, REDUCE_MAX, REDUCE_MAX, REDUCE_MIN)
 
@@ -90,6 +103,48 @@ P_SHIELDED, P_MU_BAR, P_K, P_HOLD, P_RG, P_DELTA, P_SWEEP, P_STEP, P_NROT, P_BIA
 N_PAR = 11
 #: where the receding direction starts in an agent's ``sv`` row (after the infos)
 _BASE = len(CROWD_INFO)
+#: the neighbour table a control function reads when it is called without one (the first
+#: interface, ``control(b, i, x, det, uo, v, par, u, sv)``: no obstacles) is
+#: :func:`colav_env.topology.topology` of this many agents, whose first N rows and N − 1
+#: columns are the table of N agents
+FIRST_INTERFACE_AGENTS = 64
+_FIRST_TABLE = topology(FIRST_INTERFACE_AGENTS)
+_FIRST_OTHERS, _FIRST_KIND, _FIRST_RADIUS = _FIRST_TABLE[:3]
+
+
+def table_arrays(topo):
+    """``(others, kind, radius)`` of the neighbour table ``topo``
+    (:class:`colav_env.topology.Topology`), or, for ``None`` (a control function called with
+    the first interface's nine arguments), of the obstacle-free table of
+    :data:`FIRST_INTERFACE_AGENTS` agents (a direct call with more agents and no table would
+    read past it). Compiled code only; chosen when it is typed, so a step kernel, which
+    always passes the table, carries no branch for the other case."""
+    raise TypeError("table_arrays runs in compiled code only")
+
+
+@overload(table_arrays, inline="always")
+def _table_arrays(topo):
+    if isinstance(topo, (types.NoneType, types.Omitted)):
+        return lambda topo: (_FIRST_OTHERS, _FIRST_KIND, _FIRST_RADIUS)
+    return lambda topo: (topo.others, topo.kind, topo.radius)
+
+
+def _table_digest() -> str:
+    h = hashlib.sha1()
+    try:
+        h.update(inspect.getsource(_table_arrays).encode())
+    except (OSError, TypeError):  # no source file: the whole module's bytes
+        h.update(Path(__file__).read_bytes())
+    for a in (_FIRST_OTHERS, _FIRST_KIND, _FIRST_RADIUS):
+        h.update(a.tobytes())
+    return h.hexdigest()[:12]
+
+
+#: 12 hex digits naming what :func:`table_arrays` compiles to (its overload and the frozen
+#: first-interface table, built by :mod:`colav_env.topology`): numba checks only the time
+#: stamp of a cached function's own file, so every control function that calls it carries
+#: this in its name, and a change to either recompiles it
+TABLE_DIGEST = _table_digest()
 
 
 # ---------------------------------------------------------------------- the backup manoeuvre
@@ -169,9 +224,19 @@ def _rotation(c, K, step):
 
 
 @control_function
-def _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
+def _extent(i, m, par, others, kind, radius):
+    """How far beyond its measured position the entity in agent i's slot m reaches [m]: an
+    agent's sweep d_j (its parameter row), a static obstacle's radius ρ (its sweep is 0)."""
+    if kind[i, m] != AGENT:
+        return radius[i, m]
+    return par[others[i, m], P_SWEEP]
+
+
+@control_function
+def _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv, others, kind, radius):
     """Whether candidate c of agent i clears or recedes from every detected neighbour
-    (``docs/crowds.md``, the two checks; ``vs``, ``vv`` are ‖q̇_i‖ and its square)."""
+    (``docs/crowds.md``, the two checks; ``vs``, ``vv`` are ‖q̇_i‖ and its square; ``others``,
+    ``kind``, ``radius`` the neighbour table, :mod:`colav_env.topology`)."""
     mu = par[i, P_MU_BAR]
     kg = par[i, P_K]
     h = par[i, P_HOLD]
@@ -208,7 +273,7 @@ def _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
             xv += xm * v[b, i, k]
             xa += xm * (wk - kg * v[b, i, k])
             xw += xm * wk
-        rho_r = dl + par[neighbour(i, m), P_SWEEP] + CROWD_SLACK
+        rho_r = dl + _extent(i, m, par, others, kind, radius) + CROWD_SLACK
         rho_a = rho_r + rg
         if math.sqrt(xx) > rho_a + di:
             continue  # farther than the agent's own sweep: cleared whatever it does
@@ -222,7 +287,8 @@ def _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
             if math.sqrt(_seg_dist2(xhxh, xhvh / vh, 1.0, tube)) > rho_a:
                 continue
         # recede: a straight ray along ê that stays more than r_g from every point of
-        # B(q̂_j, Δ_i + d_j) farther than r_g from q_i (docs/crowds.md, Lemma 5)
+        # B(q̂_j, Δ_i + d_j) (an obstacle's B(ĉ, Δ_i + ρ)) farther than r_g from q_i
+        # (docs/crowds.md, Lemma 5)
         if not straight:
             return False
         if vs > 0.0:
@@ -241,12 +307,13 @@ def _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
 
 
 @control_function
-def _bias(b, i, x, det, uo, par, n, rho_i):
+def _bias(b, i, x, det, uo, par, n, rho_i, others, kind, radius):
     """The roundabout bias [rad], to the right, of agent i's objective: for each detected
     neighbour ahead of it (measured within 90° of u^o), P_BIAS × cos(its bearing) × how far
     it has come into the band of width P_BIAS_RANGE outside its clear radius
-    Δ_i + d_j + r_g (``rho_i`` is Δ_i + r_g + slack); the largest. 0 in one dimension, with no
-    objective, or with P_BIAS = 0. A liveness device only: the checks do not rely on it."""
+    Δ_i + d_j + r_g (an obstacle's Δ_i + ρ + r_g; ``rho_i`` is Δ_i + r_g + slack); the
+    largest. 0 in one dimension, with no objective, or with P_BIAS = 0. A liveness device
+    only: the checks do not rely on it."""
     top = par[i, P_BIAS]
     band = par[i, P_BIAS_RANGE]
     if n < 2 or top == 0.0 or band <= 0.0:
@@ -269,18 +336,30 @@ def _bias(b, i, x, det, uo, par, n, rho_i):
         dist = math.sqrt(xx)
         if ahead <= 0.0 or dist == 0.0:
             continue
-        inner = rho_i + par[neighbour(i, m), P_SWEEP]
+        inner = rho_i + _extent(i, m, par, others, kind, radius)
         depth = min(max((inner + band - dist) / band, 0.0), 1.0)
         best = max(best, top * depth * (ahead / (dist * un)))
     return best
 
 
-@control_function
-def crowd_control(b, i, x, det, uo, v, par, u, sv):
+def _crowd_control(b, i, x, det, uo, v, par, u, sv, topo=None):
     """The crowd rule for the env's controller interface (:mod:`colav_env.controller`):
     agent i's first admissible candidate w (module docstring), or braking, applied as
     u = w − k_i q̇_i. ``sv[b, i]`` gets :data:`CROWD_INFO`, then keeps the receding
-    direction (n numbers). Reads its neighbours' sweeps d_j from their parameter rows."""
+    direction (n numbers). Reads the neighbour table ``topo``: an agent's sweep d_j from its
+    parameter row, an obstacle's radius ρ (sweep 0). Called without ``topo`` (the first
+    interface, obstacle-free), it reads the table of :func:`colav_env.topology.topology`
+    for up to :data:`FIRST_INTERFACE_AGENTS` agents (:func:`table_arrays`)."""
+    others, kind, radius = table_arrays(topo)
+    _crowd(b, i, x, det, uo, v, par, u, sv, others, kind, radius)
+
+
+crowd_control = control_function(renamed(_crowd_control, f"crowd_control_{TABLE_DIGEST}"))
+
+
+@control_function
+def _crowd(b, i, x, det, uo, v, par, u, sv, others, kind, radius):
+    """:func:`crowd_control` on the neighbour table's arrays (:mod:`colav_env.topology`)."""
     n = uo.shape[2]
     mu = par[i, P_MU_BAR]
     kg = par[i, P_K]
@@ -309,12 +388,18 @@ def crowd_control(b, i, x, det, uo, v, par, u, sv):
                 for k in range(n):
                     xx += x[b, m, k] * x[b, m, k]
                 dist = math.sqrt(xx)
-                if not dist > rg - dl:
+                rho = radius[i, m]  # 0 for an agent: the surface distance is dist
+                if not dist - rho > rg - dl:
                     cert = 0.0  # the invariant excludes it: a hypothesis failed
-                if dist <= reach_i + par[neighbour(i, m), P_SWEEP] and dist > 0.0:
+                if dist <= reach_i + _extent(i, m, par, others, kind, radius) and dist > 0.0:
                     near = True
-                    for k in range(n):
-                        sv[b, i, _BASE + k] += x[b, m, k] / xx
+                    if kind[i, m] == AGENT:
+                        for k in range(n):
+                            sv[b, i, _BASE + k] += x[b, m, k] / xx
+                    else:  # away from the centre, weighted by the measured surface distance
+                        wo = 1.0 / (dist * max(dist - rho, CROWD_SLACK))
+                        for k in range(n):
+                            sv[b, i, _BASE + k] += x[b, m, k] * wo
                 elif dist == 0.0:
                     near = True
         en = 0.0
@@ -323,7 +408,7 @@ def crowd_control(b, i, x, det, uo, v, par, u, sv):
         en = math.sqrt(en)
         for k in range(n):
             sv[b, i, _BASE + k] = sv[b, i, _BASE + k] / en if en > 0.0 else 0.0
-        bias = _bias(b, i, x, det, uo, par, n, reach_i - par[i, P_SWEEP])
+        bias = _bias(b, i, x, det, uo, par, n, reach_i - par[i, P_SWEEP], others, kind, radius)
         if bias > 0.0:
             active = True
             cb, sb = math.cos(bias), -math.sin(bias)  # to the right (clockwise)
@@ -341,7 +426,8 @@ def crowd_control(b, i, x, det, uo, v, par, u, sv):
                 if c == 2 * K + 2 and vs > 0.0 and slow:
                     continue  # brake to rest instead: from rest every candidate is straight
                 cs, sn = _rotation(c, K, par[i, P_STEP])
-                if _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv):
+                if _admissible(c, b, i, x, det, v, par, sv, n, K, cs, sn, vs, vv, others, kind,
+                               radius):  # fmt: skip
                     chosen = c
                     break
     moved = 0.0
@@ -498,8 +584,28 @@ class CrowdDesign:
     @property
     def start_clearance(self) -> float:
         """Starts must be farther apart than r_g + 2 max L_i(η_i) [m]: any two tubes are then
-        more than r_g apart at t = 0 whatever the initial velocities (≤ η_i)."""
+        more than r_g apart at t = 0 whatever the initial velocities (≤ η_i). The core asks
+        it of a start's distance to an obstacle's surface too, more than that needs
+        (:attr:`obstacle_start_clearance`)."""
         return float(self.r_g + 2.0 * self.braking.max())
+
+    @property
+    def obstacle_start_clearance(self) -> float:
+        """A start's surface distance to a static obstacle must exceed r_g + max L_i(η_i) [m]
+        for every tube to be more than r_g from the obstacle at t = 0 (``docs/crowds.md``,
+        static obstacles). Below :attr:`start_clearance`, which the core asks of obstacles
+        too (one clearance for both, the larger)."""
+        return float(self.r_g + self.braking.max())
+
+    def obstacle_live_radius(self, radius: float) -> np.ndarray:
+        """(N,) the smallest r_g at which agent i, at rest, can always recede straight away
+        from a static obstacle of this radius ρ [m]: (r_g − Δ_i + ρ)² + r_g² ≥ (Δ_i + ρ)²
+        (the obstacle measured at surface distance r_g − Δ_i, the closest the invariant
+        allows), i.e. (√((ρ − Δ_i)² + 8Δ_iρ) − (ρ − Δ_i))/2: Δ_i for ρ → 0, 2Δ_i for
+        ρ → ∞. A liveness measure only (``docs/crowds.md``)."""
+        delta = np.asarray(self.delta)
+        rho = float(radius)
+        return 0.5 * (np.sqrt((rho - delta) ** 2 + 8.0 * delta * rho) - (rho - delta))
 
     def problems(self) -> list[str]:
         """The design conditions it violates (``docs/crowds.md``), each with its values."""
@@ -522,6 +628,24 @@ class CrowdDesign:
                     f"agent_{i}: R_{i} = {self.R[i]:.4g} m must exceed d_{i} + max_j d_j + r_g = "
                     f"{d[i]:.4g} + {need - d[i] - self.r_g:.4g} + {self.r_g:.4g} = {need:.4g} m "
                     "(the sweeps and the separation), or an undetected neighbour could close in"
+                )
+        return out
+
+    def obstacle_problems(self) -> list[str]:
+        """The condition static obstacles add (``docs/crowds.md``, static obstacles), each
+        violation with its values: R_i > d_i + r_g, so that an obstacle agent i does not
+        detect (true surface distance > R_i) is more than r_g from everything i commits to
+        (an obstacle never moves: its sweep is 0; detection reads the true distance, so Δ_i
+        does not enter). Implied by the agents' R_i > d_i + max_j d_j + r_g when N ≥ 2."""
+        out = []
+        d = self.sweep
+        for i in range(len(self.mu)):
+            need = d[i] + self.r_g
+            if not self.R[i] > need:
+                out.append(
+                    f"agent_{i}: R_{i} = {self.R[i]:.4g} m must exceed d_{i} + r_g = {d[i]:.4g} + "
+                    f"{self.r_g:.4g} = {need:.4g} m, or an undetected static obstacle could be "
+                    "within r_g of its committed path"
                 )
         return out
 
@@ -590,17 +714,20 @@ def crowd_design(
         bias=bias,
         bias_range=bias_range,
     )
-    problems = d.problems()
+    problems = d.problems() + (d.obstacle_problems() if cfg.all_obstacles else [])
     if problems:
         raise InfeasibleDesignError("; ".join(problems))
     return d
 
 
 def crowd_problems(config: EnvConfig, d: CrowdDesign) -> list[str]:
-    """What makes design ``d`` not cover an env with ``config``: its own conditions, and
-    every primitive it predicts with compared with the env's (the hold and μ_i, k_i exactly,
-    R_i not above the env's, Δ_i not below it, r* not below it)."""
+    """What makes design ``d`` not cover an env with ``config``: its own conditions (with
+    the env's static obstacles, :meth:`CrowdDesign.obstacle_problems` too), and every
+    primitive it predicts with compared with the env's (the hold and μ_i, k_i exactly, R_i
+    not above the env's, Δ_i not below it, r* not below it)."""
     out = list(d.problems())
+    if config.all_obstacles:
+        out += d.obstacle_problems()
     N = config.n_agents
     if len(d.mu) != N:
         return out + [f"the design is for {len(d.mu)} agents, the env has {N}"]
@@ -695,7 +822,8 @@ class CrowdShield(BaseParallelWrapper):
     (it becomes the objective u_i^o), and the rule, installed as the core's per-substep
     controller, runs on every fresh measurement. Under its hypotheses (every agent runs it,
     ‖d_i‖ ≤ Δ_i, the design's conditions, starts more than :attr:`CrowdDesign.start_clearance`
-    apart at speeds ≤ η_i) the true distance of every pair stays > r_g at every instant, for
+    apart and from every obstacle's surface at speeds ≤ η_i) the true distance of every pair,
+    and of every agent to every static obstacle's surface, stays > r_g at every instant, for
     any N. Infos gain :data:`CROWD_INFO`; ``cost`` counts a step within r_g. Rendering draws
     r_g and each agent's largest clear radius.
 
