@@ -9,12 +9,13 @@ import json
 
 import pytest
 
-from colav_env.config import EnvConfig, RewardConfig, make_config
+from colav_env.config import RewardConfig, make_config
+from colav_env.sensing import Delay, Exact, TangentAdversary, UniformNoise
 from train import compare_shields as cs
 from train import demo, rundir
 from train import n_agents as exp
 from train.cli import dataclass_parser, parse_into
-from train.env_args import EnvArgs, parse_obstacles
+from train.env_args import EnvArgs, parse_obstacles, parse_sensing
 
 
 def test_obstacles_parse_into_centres_and_radii():
@@ -61,8 +62,6 @@ def test_env_options_pass_the_optional_env_options_only_when_given():
 
 
 def test_the_obstacles_reach_the_env_config():
-    if "obstacles" not in {f.name for f in dataclasses.fields(EnvConfig)}:
-        pytest.skip("this colav_env's EnvConfig has no obstacles yet")
     config = make_config(**EnvArgs(obstacles="0,0,1.5;4,2,1").env_options())
     assert [(o.centre, o.radius) for o in config.obstacles] == [((0.0, 0.0), 1.5),
                                                                 ((4.0, 2.0), 1.0)]  # fmt: skip
@@ -142,3 +141,38 @@ def test_an_n_agent_run_recorded_before_the_env_flags_resumes(tmp_path):
     with pytest.raises(ValueError, match="args lack 'n_agents'"):  # the record as it is
         rundir.resumed_args(exp.Args, exp.Args(resume=True), {"resume"}, saved,
                             may_change=exp.RESUME_MAY_CHANGE, source=tmp_path)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("paper", None),
+        ("exact", Exact()),
+        ("noise:0.5", UniformNoise(0.5)),
+        ("delay:0.2", Delay(0.2)),
+        ("tangent:1.5", TangentAdversary(1.5)),
+        ("far:1.5", TangentAdversary(1.5, mode="far")),
+        (" greedy : 1.5 ", TangentAdversary(1.5, mode="greedy")),
+    ],
+)
+def test_sensing_parses_into_the_models(text, expected):
+    got = parse_sensing(text)
+    assert got == expected if expected is not None else got is None
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [("gps", "must be one of"), ("far", "needs a number"), ("far:x", "needs a number"),
+     ("exact:1", "takes no value"), ("noise:-1", ">= 0"), ("tangent:nan", "finite")],
+)  # fmt: skip
+def test_a_bad_sensing_is_refused_with_the_text(text, words):
+    with pytest.raises(ValueError, match=words) as exc:
+        parse_sensing(text)
+    assert str(exc.value).startswith("--sensing")
+
+
+def test_the_sensing_reaches_every_agent_of_the_env_config():
+    config = make_config(**EnvArgs(n_agents=3, R=7.0, sensing="greedy:1.5").env_options())
+    assert all(a.sensing == TangentAdversary(1.5, mode="greedy") for a in config.agents)
+    assert config.delta == (1.5, 1.5, 1.5)
+    assert "sensing" not in EnvArgs().env_options()  # paper: the env's own models

@@ -3,7 +3,8 @@
 :class:`EnvArgs` is a base of each CLI's ``Args`` dataclass (as
 :class:`train.ray_cluster.RayArgs` is of the evaluation CLIs'): ``--n-agents``,
 ``--scenario``, ``--max-cycles``, ``--R``, ``--obs-neighbours``, the reward weights
-``--reward-*`` and ``--obstacles``, with one docstring (its ``--help``) and one default each.
+``--reward-*``, ``--obstacles`` and ``--sensing``, with one docstring (its ``--help``) and
+one default each.
 :meth:`EnvArgs.env_options` turns them into the keyword arguments of
 ``colav_env.config.make_config(**...)`` and ``colav_v0.parallel_env(**...)``, so every CLI
 builds the env it is told to. A CLI that needs another default overrides the field in its
@@ -19,7 +20,19 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["EnvArgs", "parse_obstacles"]
+__all__ = ["EnvArgs", "parse_obstacles", "parse_sensing", "SENSING_KINDS"]
+
+#: the ``--sensing`` kinds: each agent's model (``paper``: agent i runs the paper's model of
+#: agent i mod 2, Sec. V), and the value after the colon where the kind takes one [m or s]
+SENSING_KINDS = {
+    "paper": "the paper's models (agent 1 delayed 0.3 s; agent 2 0.2 s, noise 0.5 m, bias)",
+    "exact": "no error (Delta = 0)",
+    "noise": "uniform noise in the open ball of radius RHO m (noise:RHO)",
+    "delay": "every other agent seen T s late (delay:T)",
+    "tangent": "the tangent adversary of Lemma 4.1 at Delta m (tangent:DELTA)",
+    "far": "every neighbour reported Delta m farther away (far:DELTA)",
+    "greedy": "every neighbour moved Delta m off the observer's path ahead (greedy:DELTA)",
+}
 
 
 #: an obstacle as ``make_config(obstacles=...)`` takes it: (its centre (x, y) [m], its radius [m])
@@ -60,6 +73,35 @@ def parse_obstacles(text: str, *, flag: str = "--obstacles") -> list[Obstacle]:
     return out
 
 
+def parse_sensing(text: str, *, flag: str = "--sensing"):
+    """Every agent's sensing model from ``text``: ``paper`` (``None``: the env's default),
+    ``exact``, or ``KIND:VALUE`` for ``noise``, ``delay``, ``tangent``, ``far``, ``greedy``
+    (:data:`SENSING_KINDS`). A ``ValueError`` names ``flag``, the text and what is wrong."""
+    from colav_env import sensing as s
+
+    kind, _, raw = text.strip().partition(":")
+    kind = kind.strip()
+    if kind not in SENSING_KINDS:
+        raise ValueError(f"{flag} {text!r}: the kind must be one of {', '.join(SENSING_KINDS)}")
+    if kind in ("paper", "exact"):
+        if raw:
+            raise ValueError(f"{flag} {text!r}: {kind} takes no value")
+        return None if kind == "paper" else s.Exact()
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(
+            f"{flag} {text!r}: {kind} needs a number after ':', e.g. {kind}:1.5"
+        ) from None
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{flag} {text!r}: the value must be finite and >= 0, got {value:g}")
+    if kind == "noise":
+        return s.UniformNoise(value)
+    if kind == "delay":
+        return s.Delay(value)
+    return s.TangentAdversary(value, mode="tangent" if kind == "tangent" else kind)
+
+
 @dataclass(frozen=True)
 class EnvArgs:
     """The env flags of a ``train`` CLI: a base of its ``Args``
@@ -70,8 +112,8 @@ class EnvArgs:
     """agents per scene N (N >= 2; N > 2: fixed-size observations of the K nearest
     neighbours, so one policy runs at any N)"""
     scenario: str = "random"
-    """random (crossing paths), circle (N agents on a circle, goals antipodal) or paper (the
-    paper's Sec. V, N = 2 only)"""
+    """random (crossing paths), circle (N agents on a circle, goals antipodal), pillars (the
+    circle swap around a static pillar) or paper (the paper's Sec. V, N = 2 only)"""
     max_cycles: int = 300
     """policy steps (0.05 s each) before an episode is truncated"""
     R: float | None = None
@@ -94,9 +136,15 @@ class EnvArgs:
     """static obstacles every agent must keep clear of, separated by ';', each its centre's
     coordinates then its radius [m], separated by ',': 0,0,1.5;4,2,1 (None: none)"""
 
+    sensing: str = "paper"
+    """every agent's sensing model: paper (agent i runs the paper's model of agent i mod 2),
+    exact, noise:RHO, delay:T, tangent:DELTA, far:DELTA or greedy:DELTA (the adversaries at
+    their full bound)"""
+
     def __post_init__(self) -> None:
         if self.obstacles is not None:
             parse_obstacles(self.obstacles)  # a bad entry is refused with the command line
+        parse_sensing(self.sensing)
 
     def env_options(self) -> dict[str, Any]:
         """The keyword arguments of ``make_config(**...)`` / ``colav_v0.parallel_env(**...)``:
@@ -124,4 +172,7 @@ class EnvArgs:
             opts["obs_neighbours"] = self.obs_neighbours
         if self.obstacles is not None:
             opts["obstacles"] = parse_obstacles(self.obstacles)
+        model = parse_sensing(self.sensing)
+        if model is not None:
+            opts["sensing"] = model
         return opts

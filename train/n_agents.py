@@ -261,7 +261,8 @@ class Args(EnvArgs):
 CROSSTALK_DEFAULT = Args.crosstalk
 #: the Args fields added after the first recorded runs, with what those runs implied (a
 #: resumed run whose summary.json lacks one gets this value)
-ADDED_FIELDS = {"rule": "law", "n_agents": None, "scenario": "circle", "obstacles": None}
+ADDED_FIELDS = {"rule": "law", "n_agents": None, "scenario": "circle", "obstacles": None,
+                "sensing": "paper"}  # fmt: skip
 
 
 def with_added_fields(saved: Any) -> Any:

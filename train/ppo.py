@@ -426,7 +426,7 @@ def validate(args: Args) -> None:
 ADDED_FIELDS = ("n_agents", "scenario", "R", "reward_progress", "reward_success",
                 "reward_collision", "reward_effort", "reward_time", "time_limit", "crosstalk",
                 "obs_neighbours", "lagrangian", "cost_limit", "lambda_lr", "rule",
-                "obstacles")  # fmt: skip
+                "obstacles", "sensing")  # fmt: skip
 
 
 def _default(f: dataclasses.Field) -> Any:
