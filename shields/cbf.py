@@ -30,6 +30,12 @@ Variants (each its own compiled control function), on the *measured* Δp = q_i �
   and the velocity term minimised over the cone of directions within asin(Δ_i/s) of the
   measured one, less a velocity margin.
 
+Static obstacles B(c, ρ) are slots of the neighbour table (:mod:`colav_env.topology`; the
+filter reads each slot's kind and radius from it): a partner at rest that takes no share,
+h_io = √(2α_i(‖q_i − ĉ‖ − ρ − D_s)) + ŝᵀq̇_i with the whole constraint agent i's, its velocity
+0 in every variant (no filter memory, no prior, no velocity margin), ``cbf_robust`` adding
+Δ_i to D_s + ρ (``docs/baselines.md`` §5b).
+
 A neighbour measured inside the barrier's domain boundary (‖x‖ ≤ D_s, + Δ_i robust: h is
 undefined there) gets the constraint of full braking, ŝᵀw_i ≥ μ̄_i (counted in
 ``outside_barrier``). Infeasibility (the constraints and the ball have no common point): the
@@ -57,6 +63,8 @@ from colav_env.controller import (
     Controller,
     control_function,
 )
+from colav_env.topology import AGENT
+from shields.crowd import TABLE_DIGEST, table_arrays
 from shields.qp import INFEASIBLE, beta_at, g_at, least_violating, out_at, solve, work_size
 from shields.shield import shielded_flags, unshielded_base
 
@@ -102,27 +110,32 @@ DEFAULT_VELOCITY_TAU = {"cbf": 0.05, "cbf_robust": 0.0}
  P_THETA) = range(11)  # fmt: skip
 N_PAR = 11
 C = len(CBF_INFO)
-# the memory after the C infos: own [started, q̇_i at the last substep (n)], per neighbour
-# [tracking, x̂ (n), v̂_j (n)], then the QP's buffer (shields.qp.work_size(M, n))
+# the memory after the C infos: own [started, q̇_i at the last substep (n)], per other agent
+# [tracking, x̂ (n), v̂_j (n)] (the table's first N − 1 slots, colav_env.topology; an obstacle
+# needs no velocity filter), then the QP's buffer (shields.qp.work_size(M, n), a row per slot)
 _OWN = C
 
 
-def memory_size(n_agents: int, n: int) -> int:
-    """Q, the numbers of memory per agent the filter keeps for N agents in n dimensions."""
-    M = max(n_agents - 1, 1)
-    return 1 + n + M * (2 * n + 1) + work_size(M, n)
+def memory_size(n_agents: int, n: int, n_obstacles: int = 0) -> int:
+    """Q, the numbers of memory per agent the filter keeps for N agents and K static
+    obstacles in n dimensions."""
+    A = max(n_agents - 1, 1)
+    return 1 + n + A * (2 * n + 1) + work_size(A + n_obstacles, n)
 
 
 # ------------------------------------------------------------------ the compiled filter
-def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
+def _cbf_impl(b, i, x, det, uo, v, par, u, sv, others, kind, radius, ESTIMATE, ROBUST):
     """The filter for agent i of scene b (module docstring), with the velocity estimated
-    (``ESTIMATE``) or true, the barrier nominal or robust (``ROBUST``)."""
+    (``ESTIMATE``) or true, the barrier nominal or robust (``ROBUST``); ``others``, ``kind``,
+    ``radius`` are the neighbour table (:mod:`colav_env.topology`). A static obstacle's slot
+    is a partner at rest that takes no share: its velocity 0 (known, not estimated), α_j = 0
+    and the barrier's distance D + ρ from its measured centre (``docs/baselines.md``)."""
     n = uo.shape[2]
     M = x.shape[1]
     mu = par[i, P_MU_BAR]
     kg = par[i, P_K]
     nb_at = _OWN + 1 + n
-    qp = nb_at + M * (2 * n + 1)
+    qp = nb_at + (uo.shape[1] - 1) * (2 * n + 1)
     gq = qp + g_at(n, M)
     bq = qp + beta_at(n, M)
     oq = qp + out_at(n, M)
@@ -151,10 +164,12 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
     domain = False
     verr = 0.0
     for m in range(M):
-        j = m if m < i else m + 1
-        f = nb_at + m * (2 * n + 1)  # this neighbour's filter: flag, x̂, v̂_j
+        j = others[i, m]
+        static = kind[i, m] != AGENT
+        f = nb_at + m * (2 * n + 1)  # an agent's filter: flag, x̂, v̂_j (agents' slots first)
         if det[b, m] <= 0.0:
-            sv[b, i, f] = 0.0
+            if not static:
+                sv[b, i, f] = 0.0
             continue
         s2 = 0.0
         for k in range(n):
@@ -169,7 +184,10 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
             else:
                 sv[b, i, row + k] = 1.0 if k == 0 else 0.0
         # the relative velocity Δv goes to u[b, i] (scratch until the control is written)
-        if ESTIMATE:
+        if static:  # an obstacle never moves: Δv = q̇_i, exactly
+            for k in range(n):
+                u[b, i, k] = v[b, i, k]
+        elif ESTIMATE:
             eta_j = par[j, P_ETA]
             if sv[b, i, f] == 0.0:  # first detection: x̂ = x, j closing at top speed
                 sv[b, i, f] = 1.0
@@ -196,7 +214,8 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
         else:
             for k in range(n):
                 u[b, i, k] = v[b, i, k] - v[b, j, k]
-        if not s - D > 1e-9 * (1.0 + D):  # outside the barrier's domain: push away at full
+        Dm = D + radius[i, m] if static else D  # from an obstacle's centre: D + ρ
+        if not s - Dm > 1e-9 * (1.0 + Dm):  # outside the barrier's domain: push away at full
             domain = True
             sv[b, i, bq + m_rows] = mu
             m_rows += 1
@@ -209,8 +228,9 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
             e = u[b, i, k] - a * sv[b, i, row + k]
             bb += e * e
         bperp = math.sqrt(bb)
-        gs = math.sqrt(2.0 * (alpha_i + par[j, P_ALPHA]) * (s - D))
-        alpha = alpha_i + par[j, P_ALPHA]
+        alpha = alpha_i if static else alpha_i + par[j, P_ALPHA]  # an obstacle brakes nothing
+        gs = math.sqrt(2.0 * alpha * (s - Dm))
+        vm = 0.0 if static else vmargin  # an obstacle's velocity is known: no estimate error
         if not ROBUST:
             h = gs + a
             drift = alpha * a / gs + bb / s
@@ -220,7 +240,7 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
             if psi + phi <= math.pi:
                 cph = math.cos(phi)
                 sph = math.sin(phi)
-                h = gs + a * cph - bperp * sph - vmargin
+                h = gs + a * cph - bperp * sph - vm
                 drift = alpha * a / gs + (a * sph + bperp * cph) * (bperp + a * sph / cph) / s
                 # the worst direction: ŝ rotated by φ away from Δv's perpendicular part
                 if bperp > 0.0:
@@ -243,13 +263,14 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
                     sv[b, i, row + k] = cph * sv[b, i, row + k] - sph * sv[b, i, oq + k]
             else:  # the cone holds −Δv: the worst direction is −Δv/‖Δv‖
                 vv = math.sqrt(a * a + bb)
-                h = gs - vv - vmargin
+                h = gs - vv - vm
                 drift = alpha * a / gs
                 for k in range(n):
                     sv[b, i, row + k] = -u[b, i, k] / vv
-        # c = −γh³ − (ḣ's drift) + dirᵀ(k_i q̇_i − k_j q̇_j), with q̇_j = q̇_i − Δv
+        # c = −γh³ − (ḣ's drift) + dirᵀ(k_i q̇_i − k_j q̇_j), with q̇_j = q̇_i − Δv (0 for an
+        # obstacle); agent i's share α_i/α of it (the whole of it against an obstacle)
         damp = 0.0
-        kj = par[j, P_K]
+        kj = 0.0 if static else par[j, P_K]
         for k in range(n):
             damp += sv[b, i, row + k] * (kg * v[b, i, k] - kj * (v[b, i, k] - u[b, i, k]))
         cij = -gamma * h * h * h - drift + damp
@@ -277,33 +298,39 @@ def _cbf_impl(b, i, x, det, uo, v, par, u, sv, ESTIMATE, ROBUST):
 
 
 #: numba checks only the time stamp of a cached function's own file: the filter's and the
-#: control functions' names carry a digest of the solver's file, so an edit to it recompiles
-#: them and their step kernels. The filter is one compiled function the three variants call
+#: control functions' names carry a digest of the solver's file (the control functions' also
+#: :data:`shields.crowd.TABLE_DIGEST`), so an edit to it recompiles them and their step
+#: kernels. The filter is one compiled function the three variants call
 #: (not inlined into each step kernel: that took 400 s to compile, this takes seconds).
 _QP_DIGEST = file_digest(Path(__file__).with_name("qp.py"))
 _cbf = jit(renamed(_cbf_impl, f"_cbf_{_QP_DIGEST}"))
 
 
 def _control(func):
-    return control_function(renamed(func, f"{func.__name__}_{_QP_DIGEST}"))
+    return control_function(renamed(func, f"{func.__name__}_{_QP_DIGEST}_{TABLE_DIGEST}"))
 
 
+# Each variant reads the neighbour table ``topo`` (called without it, the first interface's
+# nine arguments, the obstacle-free table: shields.crowd.table_arrays).
 @_control
-def cbf_control(b, i, x, det, uo, v, par, u, sv):
+def cbf_control(b, i, x, det, uo, v, par, u, sv, topo=None):
     """The ``cbf`` variant: measured position, filtered finite-difference velocity."""
-    _cbf(b, i, x, det, uo, v, par, u, sv, True, False)
+    others, kind, radius = table_arrays(topo)
+    _cbf(b, i, x, det, uo, v, par, u, sv, others, kind, radius, True, False)
 
 
 @_control
-def cbf_privileged_control(b, i, x, det, uo, v, par, u, sv):
+def cbf_privileged_control(b, i, x, det, uo, v, par, u, sv, topo=None):
     """The ``cbf_privileged`` variant: measured position, true relative velocity."""
-    _cbf(b, i, x, det, uo, v, par, u, sv, False, False)
+    others, kind, radius = table_arrays(topo)
+    _cbf(b, i, x, det, uo, v, par, u, sv, others, kind, radius, False, False)
 
 
 @_control
-def cbf_robust_control(b, i, x, det, uo, v, par, u, sv):
+def cbf_robust_control(b, i, x, det, uo, v, par, u, sv, topo=None):
     """The ``cbf_robust`` variant: the barrier's lower bound over the measurement error."""
-    _cbf(b, i, x, det, uo, v, par, u, sv, True, True)
+    others, kind, radius = table_arrays(topo)
+    _cbf(b, i, x, det, uo, v, par, u, sv, others, kind, radius, True, True)
 
 
 _CONTROLS = {
@@ -515,7 +542,7 @@ def cbf_controller(
         reduce=CBF_REDUCE,
         start_clearance=float(max(D_eff)),
         regions=(D_s, tuple(float(x) for x in D_eff)),
-        memory=memory_size(N, n),
+        memory=memory_size(N, n, len(config.all_obstacles)),
         name=f"CBF-QP ({variant})",
         owner=params,
     )

@@ -1,7 +1,8 @@
-"""The crowd rule with static obstacles (``docs/crowds.md``, static obstacles): it reads the
-neighbour table, each step of its proof for obstacles is checked on the compiled rule, and it
-runs on the ``pillars`` scenario with every agent chasing the nearest measured obstacle centre
-under the adversaries at full Δ_i and the paper's sensing, on the compiled step."""
+"""The crowd rule and the CBF-QP filter with static obstacles (``docs/crowds.md``, static
+obstacles; ``docs/baselines.md`` §5b): both read the neighbour table, each step of the crowd
+rule's proof for obstacles is checked on the compiled rule, and both run on the ``pillars``
+scenario with every agent chasing the nearest measured obstacle centre under the adversaries
+at full Δ_i and the paper's sensing, on the compiled step."""
 
 from __future__ import annotations
 
@@ -13,6 +14,18 @@ from colav_env.core import BatchedCore
 from colav_env.sensing import Exact, TangentAdversary
 from colav_env.topology import Obstacle, topology
 from shields import InfeasibleDesignError
+from shields.cbf import (
+    CBF_INFO,
+    P_ALPHA,
+    P_DS,
+    P_GAMMA,
+    P_K,
+    P_MU_BAR,
+    VARIANTS,
+    barrier,
+    cbf_controller,
+    memory_size,
+)
 from shields.crowd import (
     CROWD_INFO,
     P_SWEEP,
@@ -22,6 +35,7 @@ from shields.crowd import (
     crowd_controller,
     crowd_design,
 )
+from shields.qp import least_violating_batch, work_size
 from tests.test_crowd import zoh
 from tests.test_obstacles import _chase_obstacles
 
@@ -40,11 +54,17 @@ def commitment(x, v, w, mu, k, h, samples=(41, 81)):
 
 
 # ---------------------------------------------------------------------- the table
-def test_the_crowd_rule_runs_with_obstacles():
+def test_both_rules_run_with_obstacles_and_size_their_memory_by_the_table():
     cfg = make_config(scenario="pillars")
+    K_o = len(cfg.all_obstacles)
     ctrl = crowd_controller(cfg)  # was NotImplementedError
     assert ctrl.memory == 2 * cfg.n_dof  # the receding direction and the objective, as before
-    core = BatchedCore(cfg, n_scenes=2, controller=ctrl)
+    for variant in VARIANTS:
+        c = cbf_controller(cfg, variant=variant)  # was NotImplementedError
+        # a QP row per slot, a velocity filter only per other agent
+        assert c.memory == memory_size(2, 2, K_o)
+        assert c.memory - memory_size(2, 2) == work_size(1 + K_o, 2) - work_size(1, 2)
+    core = BatchedCore(cfg, n_scenes=2, controller=crowd_controller(cfg))
     core.seed([0, 1])
     core.reset_scenes([0, 1])
     out = core.step(np.zeros((2, 2, 2)))
@@ -356,3 +376,114 @@ def test_crowd_rule_keeps_every_agent_off_every_pillar(N, scenes, sensing):
     print(f"crowd N={N} {sensing}: min surface {min_obs.min():.3f} m, tube {min(gaps):.3f} m "
           f"> r_g = {d.r_g:.3f} m; unshielded twin hits {hits:.0%}")  # fmt: skip
     assert hits > 0.5
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_cbf_obstacle_constraint_is_the_static_partners_barrier(variant):
+    """Against an obstacle slot the compiled filter solves the QP of the barrier with a
+    partner at rest that takes no share: α = α_i, D = D_s (+ Δ_i) + ρ from the measured
+    centre, Δv = q̇_i exactly (no velocity estimate, no velocity margin), the whole c_io; two
+    obstacles detected at once, the agent slot not."""
+    cfg = make_config()  # the paper's Δ_i = 1.5 m (cbf_robust's), never simulated here
+    margin = {"velocity_margin": 0.3} if variant == "cbf_robust" else {}
+    ctrl = cbf_controller(cfg, variant=variant, gamma=1.0, D_s=1.0, **margin)
+    par = ctrl.params
+    rhos = (0.7, 2.0)
+    topo = topology(2, [Obstacle((0.0, 0.0), r) for r in rhos], 2)
+    robust = variant == "cbf_robust"
+    delta = float(cfg.delta[0]) if robust else 0.0
+    rng = np.random.default_rng(5)
+    C = len(CBF_INFO)
+    checked = 0
+    for _ in range(300):
+        x = np.zeros((1, 3, 2))
+        det = np.array([[0.0, 1.0, 1.0]])
+        for m, rho in ((1, rhos[0]), (2, rhos[1])):
+            e = rng.normal(size=2)
+            x[0, m] = e / np.linalg.norm(e) * (1.0 + delta + rho + rng.uniform(0.02, 1.5))
+        v = np.zeros((1, 2, 2))  # mostly closing in on the first obstacle
+        v[0, 0] = -x[0, 1] / np.linalg.norm(x[0, 1]) * rng.uniform(0, 4) + rng.normal(size=2)
+        v[0, 0] *= min(1.0, 3.9 / np.linalg.norm(v[0, 0]))
+        uo = np.zeros((1, 2, 2))
+        uo[0, 0] = rng.normal(size=2) * 15.0
+        uo[0, 0] *= min(1.0, 25.0 / np.linalg.norm(uo[0, 0]))
+        u = np.zeros((1, 2, 2))
+        sv = np.zeros((1, 2, C + memory_size(2, 2, 2)))
+        ctrl.control(0, 0, x, det, uo, v, par, u, sv, topo)
+        alpha = par[0, P_ALPHA]  # the agent's alone
+        G, beta = [], []
+        for m, rho in ((1, rhos[0]), (2, rhos[1])):
+            D = par[0, P_DS] + delta + rho
+            h, drift, dirn = barrier(x[0, m], v[0, 0], alpha=alpha, D=D, delta=delta,
+                                     velocity_margin=0.0, robust=robust)  # fmt: skip
+            c = -par[0, P_GAMMA] * h**3 - drift + dirn @ (par[0, P_K] * v[0, 0])
+            G.append(dirn)
+            beta.append(c)  # the whole of it: no share
+        keep = [r for r in range(2) if beta[r] > -par[0, P_MU_BAR]]
+        w_ref, status, _ = least_violating_batch(
+            uo[0, :1], np.array([G])[:, keep], np.array([beta])[:, keep], par[:1, P_MU_BAR]
+        )
+        w = u[0, 0] + par[0, P_K] * v[0, 0]
+        np.testing.assert_allclose(w, w_ref[0], rtol=0, atol=1e-7 * par[0, P_MU_BAR])
+        assert sv[0, 0, 4] == 0.0  # no velocity estimate for an obstacle: no error
+        checked += np.linalg.norm(w - uo[0, 0]) > 1e-9
+    assert checked > 30  # the constraints were active often
+
+
+def test_cbf_needs_no_velocity_estimate_for_an_obstacle():
+    """``cbf`` estimates other agents' velocities (at first detection: closing at top
+    speed), never an obstacle's: against obstacles alone it filters exactly as
+    ``cbf_privileged``, from the first substep on, and keeps no filter memory for them."""
+    cfg = make_config(sensing=Exact())
+    est = cbf_controller(cfg, variant="cbf", gamma=1.0, D_s=1.0)
+    priv = cbf_controller(cfg, variant="cbf_privileged", gamma=1.0, D_s=1.0)
+    topo = topology(2, [Obstacle((0.0, 0.0), 1.0)], 2)
+    v = np.array([[[-3.0, 0.5], [0.0, 0.0]]])
+    uo = np.array([[[-25.0, 0.0], [0.0, 0.0]]])
+
+    def first_call(ctrl, x, det):
+        """Agent 0's control on its first substep, and its memory."""
+        u = np.zeros((1, 2, 2))
+        sv = np.zeros((1, 2, len(CBF_INFO) + memory_size(2, 2, 1)))
+        ctrl.control(0, 0, x, det, uo, v, ctrl.params, u, sv, topo)
+        return u[0, 0], sv[0, 0]
+
+    x = np.array([[[0.0, 0.0], [2.3, 0.0]]])  # surface 1.3 m, D_s = 1 m: the barrier acts
+    det = np.array([[0.0, 1.0]])
+    (u_est, sv_est), (u_priv, _) = first_call(est, x, det), first_call(priv, x, det)
+    np.testing.assert_array_equal(u_est, u_priv)
+    assert not np.allclose(u_est, uo[0, 0] - 6.25 * v[0, 0])  # the filter acted
+    assert sv_est[len(CBF_INFO) + 1 + 2] == 0.0  # the other agent's filter: never started
+    assert sv_est[4] == 0.0  # no velocity error
+    # the agent slot instead: the cautious prior makes cbf brake where cbf_privileged need not
+    xa = np.array([[[1.3, 0.0], [0.0, 0.0]]])
+    deta = np.array([[1.0, 0.0]])
+    assert not np.array_equal(first_call(est, xa, deta)[0], first_call(priv, xa, deta)[0])
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("N,scenes", [(2, 48), (8, 12)])
+def test_cbf_on_the_pillars_is_measured_not_guaranteed(N, scenes, variant):
+    """The CBF has no guarantee under sensing error: its contacts with the pillars (surface
+    distance ≤ r* at any instant) and entries inside D_s are measured and printed, not
+    asserted zero (the far adversary defeats ``cbf`` and ``cbf_privileged`` in every scene:
+    a centre measured Δ farther leaves D_s − Δ = 0.5 m of margin). The unfiltered twin,
+    started alike, makes more contacts over the four sensing models, and goes deeper in
+    each."""
+    contacts = twin_contacts = 0
+    for sensing in ALL_SENSING:
+        cfg = _pillars(ALL_SENSING[sensing], N)
+        ctrl = cbf_controller(cfg, variant=variant)
+        min_obs, _, _ = _run(cfg, ctrl, scenes=scenes, steps=80, seed=100 + N)
+        twin_min = _unshielded_twin(cfg, ctrl, scenes=scenes, steps=80, seed=100 + N)
+        hits = int((min_obs <= cfg.r_star).sum())
+        inside = int((min_obs <= ctrl.owner.D_s).sum())
+        twin_hits = int((twin_min <= cfg.r_star).sum())
+        print(f"{variant} N={N} {sensing}: contacts {hits}/{scenes}, inside D_s = "
+              f"{ctrl.owner.D_s:.2f} m {inside}/{scenes}, min surface {min_obs.min():.3f} m; "
+              f"unfiltered: contacts {twin_hits}/{scenes}, min surface "
+              f"{twin_min.min():.3f} m")  # fmt: skip
+        assert min_obs.min() > twin_min.min(), sensing
+        contacts += hits
+        twin_contacts += twin_hits
+    assert contacts < twin_contacts, (contacts, twin_contacts)
