@@ -327,7 +327,8 @@ class BatchedCore:
                     f"obstacle {o}'s surface (centre {list(self.obstacles[o].centre)}, radius "
                     f"{rho[o]:g} m); it must be > {need:.4g} m"
                     + (
-                        " (the conflict region: max r_bar_i)"
+                        f" (the start clearance of the {self.controller.name!r} controller: "
+                        "the law's max r_bar_i, the crowd rule's braking tubes)"
                         if what == "start" and self.start_clearance is not None
                         else ""
                     )  # fmt: skip
