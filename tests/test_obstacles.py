@@ -320,3 +320,21 @@ def test_the_readme_scene_example_runs():
     exec(compile(code, "README.md", "exec"), scope)  # noqa: S102 - the repo's own README
     env = scope["env"]
     assert len(env.core.obstacles) == 2 and set(env.agents) == {"agent_0", "agent_1"}
+
+
+def test_trajectory_figures_draw_the_obstacles(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from train.figures import plot_trajectories
+
+    fig, ax = plt.subplots()
+    traj = np.linspace([[-5.0, 3.0], [5.0, -3.0]], [[5.0, 3.0], [-5.0, -3.0]], 20)
+    handles = plot_trajectories(ax, traj, goals=None, r=1.0, obstacles=[((0.0, 0.0), 1.5)])
+    discs = [p for p in ax.patches if isinstance(p, Circle) and p.get_fill()]
+    assert len(discs) == 1 and discs[0].radius == 1.5 and tuple(discs[0].center) == (0.0, 0.0)
+    assert "obstacle" in [h.get_label() for h in handles]
+    plt.close(fig)

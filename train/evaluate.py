@@ -378,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
             design = summary["config"]["design"]
             figure_trajectories(a.figures / "trajectories.png", res, r=summary["r"], title=name,
                                 r_bar=None if design is None else design.get("r_bar"),
-                                dt=make_config(max_cycles=a.max_cycles).dt)  # fmt: skip
+                                dt=make_config(max_cycles=a.max_cycles).dt,
+                                obstacles=make_config(**a.env_options()).all_obstacles)  # fmt: skip
         if a.video:
             video = record_video(a.video, policy=a.policy, shield=a.shield, seed=a.seed,
                                  error_scale=a.error_scale, shielded=a.shielded,

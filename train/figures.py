@@ -100,6 +100,7 @@ def plot_trajectories(
     dt: float | None = None,
     legend: bool = True,
     legend_kwargs: dict[str, Any] | None = None,
+    obstacles: Sequence[Any] = (),
 ) -> list[Any]:
     """Draw one episode's paths on ``ax``, with Ω and W_i at the closest approach.
 
@@ -124,6 +125,8 @@ def plot_trajectories(
         returned handles are episode-independent (labels name only r and r̄_i), for one
         ``fig.legend(handles=...)`` shared by many panels; :func:`closest_approach` gives
         the numbers for a panel title.
+    :param obstacles: static obstacles drawn as filled grey discs:
+        :class:`colav_env.topology.Obstacle` or ``(centre, radius)`` pairs.
     :param legend_kwargs: extra keywords for ``ax.legend``; the default puts it outside the
         axes, right of them, so it never hides a start or a goal (``fontsize=7``,
         ``loc="upper left"``, ``bbox_to_anchor=(1.02, 1)``; lay the figure out with
@@ -159,6 +162,12 @@ def plot_trajectories(
 
     k, i0, j0, d_min = closest_approach(q)
     xy = _plane(q)
+    from colav_env.topology import as_obstacles
+
+    shown = as_obstacles(list(obstacles))
+    for ob in shown:
+        c = _plane(np.asarray(ob.centre, dtype=np.float64)[None])[0]
+        ax.add_patch(Circle(c, ob.radius, color="0.55", alpha=0.6, lw=0, zorder=1))
     goal_xy = None if g is None else _plane(g)
     colors = [agent_color(i) for i in range(n_agents)]
     handles: list[Any] = []
@@ -187,6 +196,12 @@ def plot_trajectories(
     if goal_xy is not None:
         handles.append(
             Line2D([], [], color=NEUTRAL, marker="x", ms=9, mew=2.2, ls="none", label="goal")
+        )
+    if shown:
+        handles.append(
+            Line2D(
+                [], [], color="0.55", alpha=0.6, marker="o", ms=10, ls="none", label="obstacle"
+            )  # fmt: skip
         )
     handles.append(
         Line2D(

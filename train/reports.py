@@ -149,9 +149,11 @@ def figure_trajectories(
     title: str,
     r_bar: Sequence[float] | None = None,
     dt: float | None = None,
+    obstacles: Sequence = (),
 ):
     """A few recorded episodes' paths (:func:`train.figures.plot_trajectories`): starts,
-    goals, Ω and W_i at the closest approach, axes in metres, one shared legend."""
+    goals, the static obstacles, Ω and W_i at the closest approach, axes in metres, one
+    shared legend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,7 +171,8 @@ def figure_trajectories(
     for e, traj in enumerate(res.trajectories):
         ax = axes[e // cols][e % cols]
         goals = res.goals[e] if e < len(res.goals) and res.goals[e].size else None
-        handles = plot_trajectories(ax, traj, goals=goals, r=r, r_bar=r_bar, dt=dt, legend=False)
+        handles = plot_trajectories(ax, traj, goals=goals, r=r, r_bar=r_bar, dt=dt, legend=False,
+                                    obstacles=obstacles)  # fmt: skip
         step, _, _, d = closest_approach(traj)
         when = f" at t = {step * dt:.2f} s" if dt else ""
         ax.set_title(f"episode {e}: min {d:.2f} m{when}", fontsize=9)
