@@ -338,3 +338,17 @@ def test_trajectory_figures_draw_the_obstacles(tmp_path):
     assert len(discs) == 1 and discs[0].radius == 1.5 and tuple(discs[0].center) == (0.0, 0.0)
     assert "obstacle" in [h.get_label() for h in handles]
     plt.close(fig)
+
+
+def test_evaluation_counts_a_contact_with_an_obstacle_as_a_collision():
+    from train.policies import ObsLayout, goal_policy
+    from train.runner import run_episodes
+
+    cfg = make_config(scenario="pillars", max_cycles=200)
+    mu, layout = [a.mu_bar for a in cfg.agents], ObsLayout.of(cfg)
+    policy = lambda obs: goal_policy(obs, mu_bar=mu, layout=layout)  # noqa: E731
+    plain, _ = run_episodes(cfg, policy, episodes=8, seed=0, shield=False, n_scenes=8)
+    assert plain.collision.all() and plain.violation.all()  # straight through the pillar
+    assert (plain.min_distance > cfg.r_star).all()  # the agents never met each other
+    shielded, _ = run_episodes(cfg, policy, episodes=8, seed=0, shield=True, n_scenes=8)
+    assert not shielded.collision.any() and not shielded.violation.any()

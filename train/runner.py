@@ -67,10 +67,12 @@ class EpisodeResults:
     """Per-episode arrays (length = episodes)."""
 
     seed: np.ndarray
+    #: within r* (collision) or r (violation) of another agent or of an obstacle's surface
     collision: np.ndarray
     violation: np.ndarray
     success: np.ndarray
     truncated: np.ndarray
+    #: the exact smallest distance between two agents (obstacles: ``collision``)
     min_distance: np.ndarray
     length: np.ndarray
     time_to_goal: np.ndarray
@@ -248,8 +250,10 @@ def run_episodes(
             e = scene_ep[ended]
             length = core.t[ended].astype(float)
             md = core.scene_min_distance[ended]
-            res["collision"][e] = md <= config.r_star
-            res["violation"][e] = md <= r_omega
+            # a contact with a static obstacle's surface is a collision too (1e300: none)
+            closest = np.minimum(md, core.min_obs[ended].min(axis=1))
+            res["collision"][e] = closest <= config.r_star
+            res["violation"][e] = closest <= r_omega
             res["success"][e] = out.info["success"][ended, 0]
             res["truncated"][e] = out.truncated[ended]
             res["min_distance"][e] = md
