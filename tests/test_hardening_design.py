@@ -291,6 +291,7 @@ def test_the_largest_free_hold_the_docs_name_is_the_solvers():
 def test_n_agents_doc_states_the_conflict_test_the_kernel_runs():
     """The kernel counts a conflict for ‖q̂_ij‖ < h_i, not ≤ (the doc said ≤); at
     ‖q̂_ij‖ = h_i the term is already the full μ̄_i (eq. 5 is continuous there)."""
+    from colav_env.topology import topology
     from shields.law import (
         P_H,
         P_K,
@@ -316,7 +317,7 @@ def test_n_agents_doc_states_the_conflict_test_the_kernel_runs():
         u, sv = np.zeros((1, 2, 2)), np.zeros((1, 2, 5))
         zeros = np.zeros((1, 2, 2))
         avoidance_controller(0, 0, np.array([[[s, 0.0]]]), np.ones((1, 1)), zeros, zeros, par,
-                             u, sv)  # fmt: skip
+                             u, sv, topology(2))  # fmt: skip
         infos[s] = sv[0, 0]
         assert u[0, 0] == pytest.approx([25.0, 0.0], rel=1e-12)  # saturated at μ̄ either way
     assert infos[h][2] == 0.0 and infos[np.nextafter(h, 0.0)][2] == 1.0  # in_conflict
