@@ -185,7 +185,12 @@ def test_ppo_and_evaluate_clis_take_n_agents_and_scenario(tmp_path, capsys):
     assert code == 0 and "N = 5" in capsys.readouterr().out
 
 
-def test_time_limit_stops_training_after_a_whole_update(tmp_path):
+def test_time_limit_stops_training_after_a_whole_update(tmp_path, monkeypatch):
+    # A slow clock (every reading 1 s later than the last) stands for a loaded machine,
+    # where even the gap between training start and the first rollout exceeds the limit:
+    # the first update must still run, and the second must not start.
+    clock = iter(range(10**9))
+    monkeypatch.setattr(ppo.time, "perf_counter", lambda: float(next(clock)))
     out = tmp_path / "run"
     args = ppo.parse_args(["--n-agents", "3", "--scenario", "circle", "--no-shield",
                            "--timesteps", "100000", "--time-limit", "0.001", "--out", str(out),

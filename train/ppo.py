@@ -103,9 +103,9 @@ class Args(EnvArgs):
     """the shield's rule (with --shield): law (the paper's eqs. 2-5) or crowd (the crowd rule
     for any N, docs/crowds.md; its design shields.crowd_design)"""
     time_limit: float | None = None
-    """training wall-time budget [s] (None: none): no rollout and update starts that would end
-    past it, predicted to take as long as the previous one; a stop is recorded in
-    config.json (run.stopped_early)"""
+    """training wall-time budget [s] (None: none): after the first update, no rollout and
+    update starts that would end past it, predicted to take as long as the previous one; a
+    stop is recorded in config.json (run.stopped_early)"""
     n_steps: int = 256
     """rollout length per slot between updates"""
     batch_size: int = 1024
@@ -681,7 +681,7 @@ def _train(args: Args) -> Path:
             self.ep0 = rows[-1]["episodes"] if rows else 0.0  # resumed: count on
             self.t0 = time.perf_counter()
             self.t_rollout = self.t0
-            self.steps_rollout = self.num_timesteps
+            self.steps_rollout = self.steps_start = self.num_timesteps
             self.next_ckpt = (start // args.checkpoint_every + 1) * args.checkpoint_every
             self.stop = False  # --time-limit: end before the next rollout
             self.iter_start = self.wall()
@@ -709,7 +709,10 @@ def _train(args: Args) -> Path:
                 )
             now = self.wall()
             last, self.iter_start = now - self.iter_start, now  # the previous rollout + update
-            if args.time_limit is not None and now + last > args.time_limit:
+            # The first rollout of this learn() has no previous one to predict from (``last``
+            # is only the set-up gap): it always runs, so a run trains at least one update.
+            first = self.num_timesteps == self.steps_start
+            if args.time_limit is not None and not first and now + last > args.time_limit:
                 self.stop = True  # the rollout's first step returns False: learn() ends
 
         def _on_rollout_end(self) -> None:
