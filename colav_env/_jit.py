@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numba as nb
 
-__all__ = ["SOURCE_DIGEST", "jit", "inline", "renamed", "file_digest"]
+__all__ = ["SOURCE_DIGEST", "KERNEL_FLAGS", "jit", "inline", "part", "renamed", "file_digest"]
 
 _HERE = Path(__file__).resolve().parent
 #: the files whose compiled code the kernels inline into each other
@@ -59,5 +59,19 @@ def _cached(flags: dict):
 _BASE = dict(cache=True, fastmath=False, nogil=True)
 #: a cached compiled function (called from Python or other kernels)
 jit = _cached(_BASE)
-#: a compiled helper inlined into its callers at numba's IR level
+#: a compiled helper inlined into its callers at numba's IR level (the substep loop's pieces:
+#: inlined, they run ~2.5x faster than called)
 inline = _cached(dict(_BASE, inline="always"))
+
+# The state is finite by construction (actions are validated, every division is guarded), so
+# the step kernels may assume no NaN/inf operands; with NumPy's error model (no Python
+# exception checks on divisions) that lets LLVM keep the substep loop branch-light: ~3x
+# faster. Neither flag reorders arithmetic, so results stay those of the Python-sensing path
+# (tested).
+KERNEL_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"nnan", "ninf"})
+#: a piece of the step that runs once per policy step (observations, infos, rewards), with
+#: the kernels' flags: called, not inlined, so it is compiled and cached once and shared by
+#: every controller's serial and parallel kernel and by the reset path, instead of being
+#: compiled again inside each (a third of a step kernel's compile time; no measurable cost
+#: per step, ``docs/architecture.md``)
+part = _cached(KERNEL_FLAGS)

@@ -40,7 +40,7 @@ from collections import namedtuple
 import numba as nb
 import numpy as np
 
-from colav_env._jit import SOURCE_DIGEST, file_digest, inline, jit, renamed
+from colav_env._jit import KERNEL_FLAGS, SOURCE_DIGEST, file_digest, inline, jit, part, renamed
 from colav_env.hold import cubic_coefficients, hold_min, monotone_over_hold
 from colav_env.numerics import norm_plain, norm_scaled
 from colav_env.sensing_terms import entity, err_norms, measure_scene
@@ -241,7 +241,7 @@ def _nearest_measured(b, q, q_meas, i, n, rel):
     return best
 
 
-@inline
+@part
 def _begin_scene(b, q, goal, actions, mu_bar, uo, g_before, exceeded, reduce, stats, diag, amin,
                  pd, omin, topo, rel):  # fmt: skip
     """Start of scene b's step: accumulators zeroed (a minimum's set to 1e300), objective
@@ -378,7 +378,7 @@ def _monitor_scene(b, q, v, q_meas, u, bound, hsub, amin, exceeded, diag, prev, 
             omin[b, i] = min(omin[b, i], pmin - radius[i, m])
 
 
-@inline
+@part
 def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel):
     """The observations of scene b (layout of :class:`colav_env.ColavParallelEnv`): own
     goal offset and velocity, the K nearest detected other agents' measured relative
@@ -425,7 +425,7 @@ def _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel):
                            k_obst, obs, others, centres, radius, rel)  # fmt: skip
 
 
-@inline
+@part
 def _obs_obstacles(b, q, q_meas, Rdet, n, i, base, K, obs, others, centres, radius, rel):
     """Agent i's obstacle slots of its observation from column ``base`` on: the K nearest
     detected obstacles (surface within R_i) by measured surface distance (ties by slot),
@@ -469,7 +469,7 @@ def observations_rows(q, v, goal, q_meas, Rdet, K, ids, obs, topo, k_obst):
         _obs_scene(b, q, v, goal, q_meas, Rdet, n, K, ids, obs, topo, k_obst, rel)
 
 
-@inline
+@part
 def _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel):
     """Which agents of scene b are at their goals (within ``goal_tol``, slower than
     ``speed_tol``) into at_goal, their distances to goal into g_after; returns whether all
@@ -486,7 +486,7 @@ def _arrivals(b, q, v, goal, goal_tol, speed_tol, g_after, at_goal, rel):
     return both
 
 
-@inline
+@part
 def _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_goal, w,
                goal_tol, speed_tol, r_star, term_on_success, max_cycles, reward, terminated,
                truncated, min_obs, omin, rel):  # fmt: skip
@@ -521,7 +521,7 @@ def _end_scene(b, q, v, goal, t, min_dist, actions, amin, g_before, g_after, at_
     return both
 
 
-@inline
+@part
 def _close_scene(b, q, q_meas, err_norm, diag, topo, tmp):
     """The step's diagnostics (kept as squares over the substeps) to their roots, and the
     latest errors ‖d_ij‖."""
@@ -531,7 +531,7 @@ def _close_scene(b, q, q_meas, err_norm, diag, topo, tmp):
     err_norms(b, q, q_meas, err_norm, topo[0], topo[4], q.shape[2], tmp)
 
 
-@inline
+@part
 def _info_scene(b, q, q_meas, min_dist, Rdet, amin, r_star, both, at_goal, exceeded, r_cost, S,
                 reduce, stats, info, topo, min_obs, omin, rel):  # fmt: skip
     """Scene b's infos (:data:`BASE_INFO`, :data:`OBSTACLE_INFO`, then the controller's
@@ -663,11 +663,12 @@ def reset_info_rows(st, sens, par, ctl, sc, info, topo):
     measurements checked against their bounds."""
     q = st.q
     N = q.shape[1]
-    zero = np.zeros((1, N, ctl.reduce.shape[0]))  # a mean's or maximum's value at reset
+    B = q.shape[0]
+    zero = np.zeros((B, N, ctl.reduce.shape[0]))  # a mean's or maximum's value at reset
     for c in range(ctl.reduce.shape[0]):
         if ctl.reduce[c] == REDUCE_MIN:  # a minimum's: a flag that held (nothing happened)
-            zero[0, :, c] = 1.0
-    far = np.full((1, N), 1e300)  # no step: nothing came within any radius
+            zero[:, :, c] = 1.0
+    far = np.full((B, N), 1e300)  # no step: nothing came within any radius
     for b in range(q.shape[0]):
         rel = sc.vec[b, _REL]
         at_goal, exceeded = sc.agent[b, _AT_GOAL], sc.agent[b, _EXCEEDED]
@@ -678,17 +679,12 @@ def reset_info_rows(st, sens, par, ctl, sc, info, topo):
             for m in range(st.err_norm.shape[2]):
                 if not st.err_norm[b, i, m] <= sens.bound[i]:  # NaN: exceeded
                     exceeded[i] = 1.0
-        _info_scene(0, q[b : b + 1], st.q_meas[b : b + 1], st.min_dist[b : b + 1], par.Rdet,
-                    far, par.r_star, False, at_goal, exceeded, par.r_cost, par.substeps,
-                    ctl.reduce, zero, info[b : b + 1], topo, st.min_obs[b : b + 1], far,
-                    rel)  # fmt: skip
+        _info_scene(b, q, st.q_meas, st.min_dist, par.Rdet, far, par.r_star, False, at_goal,
+                    exceeded, par.r_cost, par.substeps, ctl.reduce, zero, info, topo, st.min_obs,
+                    far, rel)  # fmt: skip
 
 
-# The state is finite by construction (actions are validated, every division is guarded), so
-# the kernel may assume no NaN/inf operands; with NumPy's error model (no Python exception
-# checks on divisions) that lets LLVM keep the substep loop branch-light: ~3x faster.
-# Neither flag reorders arithmetic, so results stay those of the Python-sensing path (tested).
-_KERNEL_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"nnan", "ninf"})
+_KERNEL_FLAGS = KERNEL_FLAGS
 
 #: the compiled step of one controller: ``serial`` and ``parallel`` (over scenes) whole
 #: steps ``(st, ptr, actions, sens, par, ctl, out, sc, topo)``, and ``control_rows`` for the
