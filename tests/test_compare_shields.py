@@ -42,7 +42,8 @@ def test_compare_rows_have_every_field_and_the_law_keeps_omega():
     for w in rows:
         for key in ("collisions", "collision_rate_ci95", "violations", "violation_rate_ci95",
                     "success_rate", "time_to_goal", "intervention", "infeasible",
-                    "min_distance", "us_per_agent_substep", "filter_us"):  # fmt: skip
+                    "min_distance", "us_per_agent_substep", "filter_us",
+                    "filter_us_range"):  # fmt: skip
             assert key in w, key
         assert w["episodes"] == 16
     law = rows[1]
@@ -82,7 +83,41 @@ def test_unknown_names_raise():
         cs.sensing_config(make_config(), "radar")
     with pytest.raises(ValueError, match="unknown shield"):
         cs.controller_for("wall", make_config())
-    assert np.isfinite(cs.step_cost(make_config(), None, scenes=4, steps=2))
+    with pytest.raises(ValueError, match="needs the unfiltered env 'none'"):
+        cs.step_costs(make_config(), {"cbf": None}, scenes=4, steps=2)
+
+
+def test_step_costs_time_every_layer_paired_with_the_unfiltered_env():
+    config = make_config()
+    ctl, _ = cs.controller_for("avoidance", config)
+    cost = cs.step_costs(config, {"none": None, "avoidance": ctl}, scenes=4, steps=2,
+                         repeats=3)  # fmt: skip
+    assert cost["none"]["filter_us"] is None and cost["none"]["filter_us_range"] is None
+    lo, hi = cost["avoidance"]["filter_us_range"]
+    assert np.isfinite(cost["avoidance"]["us"]) and cost["none"]["us"] > 0 and lo <= hi
+    f = cost["avoidance"]["filter_us"]
+    assert (f is None and lo <= 0) or (lo > 0 and lo <= f <= hi)
+
+
+def test_a_filter_cost_is_paired_and_never_printed_negative():
+    times = {
+        "none": [1.0, 1.2, 0.9, 1.1, 1.0],
+        "law": [1.1, 1.3, 1.0, 1.2, 1.1],  # +0.1 in every repeat: resolved
+        "cbf": [0.9, 1.4, 1.0, 1.0, 1.2],  # -0.1 ... +0.2: not resolved
+        "fast": [0.9, 1.1, 0.8, 1.0, 0.9],  # -0.1 in every repeat: not a cost
+    }
+    c = cs.paired_costs(times)
+    assert c["none"] == {"us": 1.0, "filter_us": None, "filter_us_range": None}
+    assert c["law"]["filter_us"] == pytest.approx(0.1)
+    assert c["law"]["filter_us_range"] == pytest.approx([0.1, 0.1])
+    assert c["cbf"]["filter_us"] is None
+    assert c["cbf"]["filter_us_range"] == pytest.approx([-0.1, 0.2])
+    assert c["fast"]["filter_us"] is None and c["fast"]["us"] == pytest.approx(0.9)
+    # unpaired medians would have called cbf +0.1 µs and fast -0.1 µs
+    cells = {k: cs._filter_cell(c[k]) for k in c}
+    assert cells["none"] == "–" and cells["law"] == "+0.100 [+0.100, +0.100]"
+    assert cells["cbf"] == "not resolved [-0.100, +0.200]"
+    assert cells["fast"] == "not resolved [-0.100, -0.100]"
 
 
 def test_a_shield_that_cannot_be_built_at_a_scale_is_marked_not_skipped_silently(tmp_path):

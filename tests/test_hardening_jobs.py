@@ -24,6 +24,11 @@ from train import rundir
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _no_timing(config, controllers, **kw):
+    """compare_shields.step_costs without the timing (these tests are about files)."""
+    return {k: {"us": 1.0, "filter_us": None, "filter_us_range": None} for k in controllers}
+
+
 def one_line(stderr: str) -> str:
     """The single line a refused input or a signal must give (no traceback)."""
     lines = [ln for ln in stderr.strip().splitlines() if ln.strip()]
@@ -257,7 +262,7 @@ def test_compare_shields_keeps_its_finished_rows_on_a_signal(signum, monkeypatch
     from train import compare_shields as cs
     from train import evaluate as ev
 
-    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)  # no timing here
+    monkeypatch.setattr(cs, "step_costs", _no_timing)  # no timing here
     _interrupt_at(monkeypatch, ev, "run_episodes", signum, call=3)  # rows 1, 2 are finished
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     out, md = tmp_path / "c.json", tmp_path / "c.md"
@@ -282,7 +287,7 @@ def test_compare_shields_keeps_its_finished_rows_on_a_signal(signum, monkeypatch
 def test_compare_shields_marks_a_complete_run_and_its_plan_is_its_order(monkeypatch, tmp_path):
     from train import compare_shields as cs
 
-    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)
+    monkeypatch.setattr(cs, "step_costs", _no_timing)
     rows = cs.compare(episodes=2, seed=0, shields=("none", "cbf"), sensings=("exact", "paper"),
                       policies=("goal",), max_cycles=10, lagrangian="goal")  # fmt: skip
     plan = cs.row_plan(shields=("none", "cbf"), sensings=("exact", "paper"), policies=("goal",),
@@ -330,7 +335,7 @@ def test_compare_shields_checks_every_input_before_the_first_episode(
         raise AssertionError("an episode ran before the inputs were checked")
 
     monkeypatch.setattr(ev, "run_episodes", never)
-    monkeypatch.setattr(cs, "step_cost", never)
+    monkeypatch.setattr(cs, "step_costs", never)
     empty = tmp_path / "empty"
     empty.mkdir()
     broken = tmp_path / "broken"
@@ -571,7 +576,7 @@ def fast_demo(monkeypatch):
     monkeypatch.setattr(demo, "ppo_command", lambda *a: [*command(*a), *tiny])
     monkeypatch.setattr(demo, "train_all", train_here)
     monkeypatch.setattr(reproduce_paper, "main", paper)
-    monkeypatch.setattr(cs, "step_cost", lambda config, ctl, **kw: 1.0)
+    monkeypatch.setattr(cs, "step_costs", _no_timing)
     return demo
 
 

@@ -20,8 +20,14 @@ batched core (:func:`train.evaluate.run_episodes`) and reports:
   started outside its safe set (some h_ij < 0 on its measurement);
 - ``hypotheses_hold``: for the avoidance law, whether Theorem 4.1's hypotheses hold for the
   row (its design covers the row's sensing and hold, every agent shielded);
-- ``us_per_agent_substep``: the whole step's cost per agent-substep with the layer, timed in
-  this run on one batch, beside the unshielded step's (``filter_us`` is the difference).
+- ``us_per_agent_substep``: the whole step's cost per agent-substep with the layer (the
+  median of :data:`TIMING_REPEATS` timings), and ``filter_us``, what the layer adds to the
+  unfiltered env's step: the median of paired differences, every layer and the unfiltered
+  env timed in turn within each repeat in one process (:func:`step_costs`), so a change of
+  machine load hits all alike. ``filter_us_range`` holds the paired differences' min and
+  max; a cost is *resolved* only when every paired difference is above 0 (a sign test: by
+  chance, with no cost, 1 in 2^repeats). Otherwise ``filter_us`` is ``None`` and the table
+  says "not resolved" with the range: never a negative cost.
 
 Figures: Ω violations and success against the sensing-error scale (0.5–3 × Δ, paper
 sensing, goal policy) per shield, and one trajectory panel per shield on the paper's
@@ -114,22 +120,61 @@ def controller_for(shield: str, config: EnvConfig, design_config: EnvConfig | No
     raise ValueError(f"unknown shield {shield!r}; choose one of {SHIELDS}")
 
 
-def step_cost(config: EnvConfig, controller: Controller | None, *, scenes: int = 256,
-              steps: int = 40) -> float:  # fmt: skip
-    """Microseconds per agent-substep of the whole step with ``controller`` (best of three
-    timings of ``steps`` steps on ``scenes`` scenes, compiled beforehand), goal policy."""
+#: timings per layer in :func:`step_costs` (7: a resolved cost has p = 2^-7 by chance)
+TIMING_REPEATS = 7
+
+
+def _step_timer(config: EnvConfig, controller: Controller | None, scenes: int, steps: int):
+    """A function that times ``steps`` steps of a core behind ``controller`` (goal policy),
+    in microseconds per agent-substep; the core is compiled and warmed before it returns."""
     core = BatchedCore(config, scenes, controller)
     core.seed(list(range(scenes)))
     core.reset_scenes(range(scenes))
     pol = ev.load_policy("goal", config, 0)
     core.step(pol(core.observations()))  # compile / load outside the timing
-    best = math.inf
-    for _ in range(3):
+    per = steps * scenes * config.n_agents * config.substeps
+
+    def timed() -> float:
         t0 = time.perf_counter()
         for _ in range(steps):
             core.step(pol(core.observations()))
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e6 / (steps * scenes * config.n_agents * config.substeps)
+        return (time.perf_counter() - t0) * 1e6 / per
+
+    return timed
+
+
+def paired_costs(times: dict[str, Sequence[float]], base: str = "none") -> dict[str, dict]:
+    """Per layer: ``us`` the median timing, ``filter_us`` the median of its paired
+    differences to ``base`` (repeat by repeat), or ``None`` unless every difference is above
+    0, and ``filter_us_range`` their min and max. ``base`` itself gets no filter cost."""
+    ref = np.asarray(times[base], float)
+    out = {}
+    for name, ts in times.items():
+        ts = np.asarray(ts, float)
+        row = {"us": float(np.median(ts)), "filter_us": None, "filter_us_range": None}
+        if name != base:
+            diff = ts - ref
+            row["filter_us_range"] = [float(diff.min()), float(diff.max())]
+            row["filter_us"] = float(np.median(diff)) if diff.min() > 0 else None
+        out[name] = row
+    return out
+
+
+def step_costs(config: EnvConfig, controllers: dict[str, Controller | None], *,
+               scenes: int = 256, steps: int = 40,
+               repeats: int = TIMING_REPEATS) -> dict[str, dict]:  # fmt: skip
+    """Time the whole step behind each of ``controllers`` (``"none"``: None, the unfiltered
+    env, must be one): ``repeats`` rounds, each timing every layer once in a rotated order,
+    then :func:`paired_costs`. All in this process, every core compiled beforehand."""
+    if "none" not in controllers:
+        raise ValueError(f"step_costs needs the unfiltered env 'none', got {list(controllers)}")
+    timers = {k: _step_timer(config, c, scenes, steps) for k, c in controllers.items()}
+    names = list(timers)
+    times: dict[str, list[float]] = {k: [] for k in names}
+    for r in range(repeats):
+        for k in names[r % len(names) :] + names[: r % len(names)]:
+            times[k].append(timers[k]())
+    return paired_costs(times)
 
 
 def _row(res: ev.EpisodeResults, *, r: float, r_star: float) -> dict[str, Any]:
@@ -167,11 +212,10 @@ def compare(
     for sensing in sensings:
         config = sensing_config(base, sensing)
         r = design_for(config).r  # Ω of this sensing: the same for every shield
-        cost = {"none": step_cost(config, None)}
+        built = {shield: controller_for(shield, config) for shield in shields}
+        cost = step_costs(config, {"none": None} | {k: c for k, (c, _) in built.items()})
         for shield in shields:
-            ctl, hyp = controller_for(shield, config)
-            if shield not in cost:
-                cost[shield] = step_cost(config, ctl)
+            ctl, hyp = built[shield]
             for pname, spec in pols.items():
                 pol = ev.load_policy(spec or pname, config, seed, trust_pickle=trust_pickle)
                 res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed,
@@ -215,9 +259,20 @@ def row_plan(
 def _labelled(res, shield, sensing, policy, hyp, r, config, cost) -> dict[str, Any]:
     row = {"shield": shield, "sensing": sensing, "policy": policy, "hypotheses_hold": hyp}
     row |= _row(res, r=r, r_star=config.r_star)
-    row["us_per_agent_substep"] = cost[shield]
-    row["filter_us"] = cost[shield] - cost["none"]
+    row["us_per_agent_substep"] = cost[shield]["us"]
+    row["filter_us"] = cost[shield]["filter_us"]
+    row["filter_us_range"] = cost[shield]["filter_us_range"]
     return row
+
+
+def _filter_cell(w: dict[str, Any]) -> str:
+    """The filter cost as the table prints it: resolved, not resolved, or none (no layer)."""
+    lo_hi = w.get("filter_us_range")
+    if lo_hi is None:
+        return "–"
+    if w["filter_us"] is None:
+        return f"not resolved [{lo_hi[0]:+.3f}, {lo_hi[1]:+.3f}]"
+    return f"+{w['filter_us']:.3f} [{lo_hi[0]:+.3f}, {lo_hi[1]:+.3f}]"
 
 
 # ---------------------------------------------------------------------- tables, figures
@@ -241,10 +296,16 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"| {100 * w['success_rate']:.1f}% | {'–' if ttg is None else f'{ttg:.2f}'} "
             f"| {w['intervention']:.3f} | {100 * w['infeasible']:.2f}% "
             f"| {w['min_distance']['min']:.2f} (q05 {w['min_distance']['q05']:.2f}) "
-            f"| {w['us_per_agent_substep']:.3f} ({w['filter_us']:+.3f}) |"
+            f"| {w['us_per_agent_substep']:.3f} ({_filter_cell(w)}) |"
         )
     lines.append("")
     lines.append("✓/✗: Theorem 4.1's hypotheses hold / fail for the avoidance row.")
+    lines.append(
+        f"µs/agent-substep: the median of {TIMING_REPEATS} timings of the whole step in this "
+        "run; in brackets what the layer adds to the unfiltered env's step, the median of "
+        "paired differences (every layer timed in turn within each repeat) [their min, max], "
+        "'not resolved' unless every paired difference is above 0."
+    )
     radii = {w["sensing"]: w["r"] for w in rows}
     lines.append(
         "Ω is the avoidance design's for each sensing, the same for every shield: "
