@@ -27,6 +27,7 @@ consume the same random numbers in the same order and agree to rounding (tested)
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -169,6 +170,7 @@ class BatchedCore:
         terms = pack_terms([[]] * N, n) if self._terms is None else self._terms
         self._sens = Sensing(*terms, self._bound)
         self._warned_bound = False
+        self._entry = None  # (kernel, its compiled entry point for this core's argument types)
         w = config.reward
         self._w = np.array([w.progress, w.success, w.collision, w.effort, w.time])
         self.use_controller(controller)
@@ -559,22 +561,49 @@ class BatchedCore:
 
         The caller validates the actions (finite, right shape); this method assumes them.
         """
+        self._advance(actions)
+        return self._outputs()
+
+    def step_arrays(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` without the info dict: ``(obs, reward, terminated, truncated,
+        info)``, ``info`` the (B, N, C) array whose columns :attr:`info_columns` names (the
+        PettingZoo env reads its per-agent floats from it in one call)."""
+        self._advance(actions)
+        return self._checked_outputs()
+
+    def _advance(self, actions: np.ndarray) -> None:
         actions = np.ascontiguousarray(actions, dtype=np.float64)
+        if actions.shape != (self.B, self.N, self.n):
+            raise ValueError(
+                f"actions must have shape (B, N, n) = {(self.B, self.N, self.n)}, "
+                f"got {actions.shape}"
+            )
         st, sens = self._state(), self._sens
         if self._terms is not None and self.use_kernels:
             kernel = self._kernels.parallel if self.B >= PARALLEL_FROM else self._kernels.serial
             args = (st, self.ptr, actions, sens, self._par, self._ctl, self._out, self._sc,
                     self.topology)  # fmt: skip
-            if kernel.signatures:  # compiled or loaded in this process already
-                kernel(*args)
+            if self._entry is not None and self._entry[0] is kernel:
+                self._entry[1](*args)
             else:
-                kind = "parallel" if kernel is self._kernels.parallel else "serial"
-                with notice(f"{self._kernels.tag}:{kind}",
-                            f"the {kind} step kernel with the {self.controller.name!r} "
-                            "controller"):  # fmt: skip
+                if kernel.signatures:  # compiled or loaded in this process already
                     kernel(*args)
+                else:
+                    kind = "parallel" if kernel is self._kernels.parallel else "serial"
+                    with notice(f"{self._kernels.tag}:{kind}",
+                                f"the {kind} step kernel with the {self.controller.name!r} "
+                                "controller"):  # fmt: skip
+                        kernel(*args)
+                # Later steps call the compiled function for these argument types directly:
+                # the dispatcher's typing of the nine records costs ~10 us per call, as much
+                # as the two-agent step itself. The types cannot change: the records are this
+                # core's own buffers and ``actions`` is checked above.
+                sig = tuple(kernel.typeof_pyval(x) for x in args)
+                self._entry = (kernel, kernel.overloads[sig].entry_point)
             self.ptr = (self.ptr + self.substeps) % self.H
-            return self._outputs()
+            return
         # a sensing model in Python: the same pieces, its measurement taken in between
         topo = self.topology
         begin_rows(st, actions, self._par, self._ctl, self._out, self._sc, topo)
@@ -586,15 +615,30 @@ class BatchedCore:
             self._measure(slice(None), U[s])
             monitor_rows(st, sens, self._par, self._out, self._sc, topo)
         finish_rows(st, actions, self._par, self._ctl, self._out, self._sc, topo)
-        return self._outputs()
 
     def _outputs(self) -> StepOutput:
-        """Copies of the step's output buffers (the next step overwrites them).
+        """Copies of the step's output buffers (the next step overwrites them), the infos as
+        a dict of (B, N) views; checked as :meth:`_checked_outputs`."""
+        obs, reward, terminated, truncated, info_arr = self._checked_outputs()
+        info = {k: info_arr[:, :, c] for k, c in self._info_columns}
+        return StepOutput(obs, reward, terminated, truncated, info)
+
+    @property
+    def info_columns(self) -> tuple[tuple[str, int], ...]:
+        """(key, column) of every info in the arrays :meth:`step_arrays` returns."""
+        return self._info_columns
+
+    def _checked_outputs(self):
+        """Copies of the step's output buffers, the infos as one (B, N, C) array.
 
         Raises ``FloatingPointError`` if the state is no longer finite (it cannot become so
         from validated inputs; a user-defined sensing model or controller can make it so),
         and warns once per core when a measurement exceeded its declared bound Δ_i."""
-        if not (np.isfinite(self.q).all() and np.isfinite(self.v).all()):
+        # one sum per array first (NaN and inf propagate into it); only a non-finite sum,
+        # which an overflowing but finite state can also give, takes the exact check
+        if not math.isfinite(self.q.sum() + self.v.sum()) and not (
+            np.isfinite(self.q).all() and np.isfinite(self.v).all()
+        ):
             bad = np.flatnonzero(~(np.isfinite(self.q).all(axis=(1, 2))
                                    & np.isfinite(self.v).all(axis=(1, 2))))  # fmt: skip
             raise FloatingPointError(
@@ -604,7 +648,7 @@ class BatchedCore:
         out = self._out
         info_arr = out.info.copy()
         col = BASE_INFO.index("sensing_bound_exceeded")
-        if not self._warned_bound and info_arr[:, :, col].any():
+        if not self._warned_bound and np.count_nonzero(info_arr[:, :, col]):
             self._warned_bound = True
             b, i = np.argwhere(info_arr[:, :, col] > 0)[0]
             err = self.diagnostics[b, i, 0]  # the step's largest; a NaN error shows as such
@@ -616,9 +660,12 @@ class BatchedCore:
                 RuntimeWarning,
                 stacklevel=4,
             )
-        info = {k: info_arr[:, :, c] for k, c in self._info_columns}
-        return StepOutput(
-            out.obs.copy(), out.reward.copy(), out.terminated.copy(), out.truncated.copy(), info
+        return (
+            out.obs.copy(),
+            out.reward.copy(),
+            out.terminated.copy(),
+            out.truncated.copy(),
+            info_arr,
         )
 
     # ------------------------------------------------------------------ views

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 import warnings
 from collections import deque
 from typing import Any
@@ -53,6 +54,9 @@ def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:
     out = np.empty((len(agents), n))
     for i, agent in enumerate(agents):
         raw = actions[agent]
+        if type(raw) is np.ndarray and raw.shape == (n,) and raw.dtype.kind in "fiu":
+            out[i] = raw  # the common case; finiteness is checked for all rows below
+            continue
         kind = np.asarray(raw).dtype.kind if raw is not None else "O"
         if kind not in "iuf":  # not bool, complex, str or object: no silent conversion
             raise ValueError(
@@ -65,9 +69,10 @@ def validate_actions(actions: Any, agents: list[str], n: int) -> np.ndarray:
             raise ValueError(f"action of {agent} is not numeric: {raw!r}") from exc
         if a.shape != (n,):
             raise ValueError(f"action of {agent} must have shape ({n},), got {a.shape}: {a!r}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action of {agent} must be finite, got {a.tolist()}")
         out[i] = a
+    if not np.isfinite(out).all():
+        i = int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])
+        raise ValueError(f"action of {agents[i]} must be finite, got {out[i].tolist()}")
     return out
 
 
@@ -210,6 +215,7 @@ class ColavParallelEnv(ParallelEnv):
         self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_STEPS)
         self._viewer = None
         self._collided = False
+        self._columns = None  # the core's info columns the two below were made for
 
     # ------------------------------------------------------------------ attributes
     @property
@@ -269,16 +275,26 @@ class ColavParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
         a = validate_actions(actions, self.agents, self.config.n_dof)
-        out = self.core.step(a[None])
+        obs_arr, reward, terminated, truncated, info = self.core.step_arrays(a[None])
+        if self.core.info_columns is not self._columns:  # new, or a controller installed
+            self._columns = self.core.info_columns
+            self._info_names = tuple(k for k, _ in self._columns)
+            self._info_row = operator.itemgetter(*(c for _, c in self._columns))
+            self._collision_column = dict(self._columns)["collision"]
         self._remember_positions()
-        self._collided = bool(out.info["collision"][0, 0])
-        obs = self._obs(out.obs)
-        rewards = {agent: float(out.reward[0, i]) for i, agent in enumerate(self.agents)}
-        term = bool(out.terminated[0])
-        trunc = bool(out.truncated[0])
-        terms = {agent: term for agent in self.agents}
-        truncs = {agent: trunc for agent in self.agents}
-        infos = self._infos(out.info)
+        self._collided = bool(info[0, 0, self._collision_column])
+        obs = self._obs(obs_arr)
+        rewards = dict(zip(self.agents, reward[0].tolist(), strict=True))
+        term = bool(terminated[0])
+        trunc = bool(truncated[0])
+        terms = dict.fromkeys(self.agents, term)
+        truncs = dict.fromkeys(self.agents, trunc)
+        # every agent's info floats in one call: the same values as float(info[k][0, i])
+        rows = map(self._info_row, info[0].tolist())
+        infos = {
+            agent: dict(zip(self._info_names, row, strict=True))
+            for agent, row in zip(self.possible_agents, rows, strict=True)
+        }
         if term or trunc:
             self.agents = []
         if self.render_mode == "human":

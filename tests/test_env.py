@@ -233,6 +233,13 @@ def _twin_envs():
         ({"agent_0": [0.0, 0.0]}, "missing ['agent_1']"),
         ({"agent_0": [0, 0], "agent_1": [0, 0], "agent_9": [0, 0]}, "agent_9"),
         ({"agent_0": "fast", "agent_1": [0.0, 0.0]}, "agent_0"),
+        # arrays of the right shape take the fast path: still checked, still named
+        (
+            {"agent_0": np.zeros(2), "agent_1": np.array([np.nan, 0], np.float32)},
+            "action of agent_1 must be finite, got [nan, 0.0]",
+        ),
+        ({"agent_0": np.zeros(2, bool), "agent_1": np.zeros(2)}, "real numbers"),
+        ({"agent_0": np.zeros(3), "agent_1": np.zeros(2)}, "shape (2,), got (3,)"),
     ],
 )
 def test_bad_actions_raise_and_leave_state_untouched(bad, needle):
@@ -377,3 +384,25 @@ def test_reset_infos_are_the_step_writer_s_values_of_the_start():
                 ctl = base.core.controller
                 for k, red in zip(ctl.info_keys, ctl.reduce, strict=True):
                     assert info[k] == (1.0 if red == REDUCE_MIN else 0.0)  # a min: a flag held
+
+
+def test_step_infos_are_the_core_s_values_and_a_wrong_shape_reaches_no_kernel():
+    """The PettingZoo env reads its per-agent floats from the core's info array in one call
+    (colav_env.env.step); they are the info dict's values, keys in the same order, for the
+    plain env and behind a controller installed after the env was built."""
+    from shields import AvoidanceShield
+
+    for make in (colav_v0.parallel_env, lambda: AvoidanceShield(colav_v0.parallel_env())):
+        env, twin = make(), make()
+        env.reset(seed=3)
+        twin.reset(seed=3)
+        core = twin.unwrapped.core
+        for t in range(5):
+            a = {"agent_0": np.array([0.5, -0.2 * t]), "agent_1": np.array([-0.3, 0.9])}
+            infos = env.step(a)[4]
+            out = core.step(np.stack([a["agent_0"], a["agent_1"]])[None])
+            for i, agent in enumerate(env.possible_agents):
+                assert list(infos[agent]) == list(core.info_keys) == list(out.info)
+                assert infos[agent] == {k: float(out.info[k][0, i]) for k in out.info}
+    with pytest.raises(ValueError, match=r"shape \(B, N, n\) = \(1, 2, 2\), got \(2, 2\)"):
+        core.step(np.zeros((2, 2)))
