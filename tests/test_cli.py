@@ -14,7 +14,7 @@ from typing import Literal
 import pytest
 
 from colav_env.config import make_config
-from train.cli import dataclass_parser, given_fields, parse_into
+from train.cli import dataclass_parser, given_fields, parse_into, plain_text
 from train.env_args import EnvArgs
 
 #: each train CLI, and the package its module needs at import time (beyond the core's)
@@ -174,3 +174,39 @@ def test_the_rllib_and_torchrl_clis_parse_without_ray_or_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=Path(__file__).resolve().parents[1])  # fmt: skip
     assert out.stdout.strip() == "[]", out.stderr
+
+
+@pytest.mark.parametrize("name", list(CLIS))
+def test_help_says_a_whole_first_paragraph_in_plain_text(name, capsys):
+    if CLIS[name]:
+        pytest.importorskip(CLIS[name])
+    module = importlib.import_module(f"train.{name}")
+    with pytest.raises(SystemExit) as exc:
+        module.main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    description = " ".join(text.split("\n\n")[1].split())
+    assert description == plain_text(module.__doc__)
+    assert description.endswith(".") and len(description) > 40, description  # not cut
+    assert "`" not in text and ":func:" not in text and ":class:" not in text
+
+
+def test_plain_text_takes_the_first_paragraph_and_drops_rest_markup():
+    doc = """First line of a sentence that
+    goes on, with ``code`` and :func:`shields.design` and :class:`~a.B`.
+
+    Second paragraph."""
+    assert plain_text(doc) == (
+        "First line of a sentence that goes on, with code and shields.design and a.B."
+    )
+
+
+def test_benchmarl_task_without_its_extra_names_the_extra():
+    code = (
+        "import sys, runpy; sys.modules['benchmarl'] = None; sys.argv = ['x', '--help']\n"
+        "runpy.run_module('train.benchmarl_task', run_name='__main__')"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert "needs the 'benchmarl' extra" in done.stderr and '".[benchmarl]"' in done.stderr

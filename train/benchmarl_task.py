@@ -38,9 +38,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarl.environments.common import Task, TaskClass
-from torchrl.data import Composite
-from torchrl.envs import EnvBase
+try:
+    from benchmarl.environments.common import Task, TaskClass
+    from torchrl.data import Composite
+    from torchrl.envs import EnvBase
+except ImportError as exc:  # the extra is missing: say which, also for --help
+    _MISSING = (
+        "train.benchmarl_task needs the 'benchmarl' extra (BenchMARL and TorchRL): "
+        f'pip install -e ".[benchmarl]" ({exc})'
+    )
+    if __name__ == "__main__":
+        sys.exit(f"error: {_MISSING}")
+    raise ImportError(_MISSING) from exc
 
 from colav_env.config import make_config
 from colav_env.torchrl import make_env, rollout_metrics
@@ -186,9 +195,7 @@ class Args(EnvArgs):
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = dataclass_parser(
-        Args, prog="python -m train.benchmarl_task", description=__doc__.split("\n")[0]
-    )
+    p = dataclass_parser(Args, prog="python -m train.benchmarl_task", description=__doc__)
     return parse_into(Args, p, argv)
 
 

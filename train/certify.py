@@ -136,7 +136,7 @@ class Args(RayArgs, EnvArgs):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = dataclass_parser(Args, prog="python -m train.certify", description=__doc__.split("\n")[0])
+    p = dataclass_parser(Args, prog="python -m train.certify", description=__doc__)
     a = parse_into(Args, p, argv)
 
     def work() -> dict[str, Any]:

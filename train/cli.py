@@ -7,6 +7,7 @@ import ast
 import contextlib
 import dataclasses
 import inspect
+import re
 import signal
 import sys
 import textwrap
@@ -16,8 +17,8 @@ import typing
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-__all__ = ["field_docs", "dataclass_parser", "parse_into", "given_fields", "Interrupts",
-           "deferred_signals", "RULES", "check_rule"]  # fmt: skip
+__all__ = ["field_docs", "plain_text", "dataclass_parser", "parse_into", "given_fields",
+           "Interrupts", "deferred_signals", "RULES", "check_rule"]  # fmt: skip
 
 T = TypeVar("T")
 
@@ -55,6 +56,18 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")  # :func:`x`, :class:`~a.b`
+_LITERAL = re.compile(r"``([^`]+)``|`([^`]+)`")
+
+
+def plain_text(doc: str) -> str:
+    """A docstring's first paragraph as one line of plain text, for ``--help``: reST roles
+    and literals (``:func:`x```, ````x````) become their text, line breaks spaces."""
+    first = textwrap.dedent(doc or "").strip().split("\n\n")[0]
+    text = _LITERAL.sub(lambda m: m.group(1) or m.group(2), _ROLE.sub(r"\1", first))
+    return " ".join(text.split())
+
+
 class _StoreTuple(argparse.Action):
     """``nargs="+"`` into a tuple (a ``tuple[T, ...]`` field gets a tuple, not a list)."""
 
@@ -74,6 +87,8 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
     - ``list[T]``, ``tuple[T, ...]``: one or more ``T`` (a list or a tuple);
     - ``int``, ``float``, ``str``, ``Path``, any ``T(str)``: one value.
 
+    ``description`` may be a module's docstring: its first paragraph becomes the text
+    (:func:`plain_text`), and each field's help is made plain the same way.
     ``dataclasses.field(metadata=...)`` adds ``"const"`` (the value may be left out:
     ``--x`` alone gives ``const``) and ``"metavar"`` (the value's name in ``--help``). The
     flags of fields inherited from a base (such as :class:`train.ray_cluster.RayArgs`) come
@@ -82,7 +97,9 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     p = argparse.ArgumentParser(
-        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        prog=prog,
+        description=plain_text(description),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     inherited = {f.name for base in cls.__mro__[1:] if dataclasses.is_dataclass(base)
                  for f in dataclasses.fields(base)}  # fmt: skip
@@ -96,7 +113,10 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
         if typing.get_origin(kind) in (typing.Union, types.UnionType) and type(None) in options:
             (kind,) = (o for o in options if o is not type(None))
         origin = typing.get_origin(kind)
-        kw: dict[str, Any] = {"default": default, "help": docs[f.name].replace("%", "%%")}
+        kw: dict[str, Any] = {
+            "default": default,
+            "help": plain_text(docs[f.name]).replace("%", "%%"),
+        }
         if kind is bool:
             kw["action"] = argparse.BooleanOptionalAction
         elif origin is typing.Literal:

@@ -600,7 +600,7 @@ FIGURES = ("compare_error_sweep.png", "compare_head_on.png")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = dataclass_parser(Args, prog=f"python -m {PROG}", description=__doc__.split("\n")[0])
+    p = dataclass_parser(Args, prog=f"python -m {PROG}", description=__doc__)
     args = parse_into(Args, p, argv)
     job = None
     with Interrupts() as stop:

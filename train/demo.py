@@ -144,7 +144,7 @@ class Args:
 
 
 def _parser():
-    return dataclass_parser(Args, prog=f"python -m {PROG}", description=__doc__.split("\n")[0])
+    return dataclass_parser(Args, prog=f"python -m {PROG}", description=__doc__)
 
 
 def parse_args(argv: list[str] | None) -> Args:

@@ -314,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     from train.cli import Interrupts, dataclass_parser, parse_into
     from train.ray_cluster import Evaluation, maybe_ray
 
-    p = dataclass_parser(Args, prog="python -m train.evaluate", description=__doc__.split("\n")[0])
+    p = dataclass_parser(Args, prog="python -m train.evaluate", description=__doc__)
     a = parse_into(Args, p, argv)
 
     def work():

@@ -691,7 +691,7 @@ def _count(v: int | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = dataclass_parser(Args, prog=f"python -m {PROG}",
-                         description=__doc__.split("\n")[0])  # fmt: skip
+                         description=__doc__)  # fmt: skip
     a = parse_into(Args, p, argv)
     job = Experiment(a, given_fields(p, argv))
     with Interrupts() as stop:

@@ -164,7 +164,7 @@ LINK_REFUSED = ("tb", "checkpoints")
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = dataclass_parser(Args, prog="python -m train.ppo", description=__doc__.split("\n")[0])
+    p = dataclass_parser(Args, prog="python -m train.ppo", description=__doc__)
     args = parse_into(Args, p, argv)
     if args.resume is not None:
         args = resume_args(args, given_fields(p, argv))

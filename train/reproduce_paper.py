@@ -482,7 +482,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Args:
     p = dataclass_parser(
         Args,
         prog="python -m train.reproduce_paper",
-        description="Reproduce the paper's Sec. V example (Figs. 4-5) and summarise it.",
+        description=__doc__,
     )
     return parse_into(Args, p, argv)
 

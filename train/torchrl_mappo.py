@@ -91,9 +91,7 @@ class Args(EnvArgs):
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = dataclass_parser(
-        Args, prog="python -m train.torchrl_mappo", description=__doc__.split("\n")[0]
-    )
+    p = dataclass_parser(Args, prog="python -m train.torchrl_mappo", description=__doc__)
     args = parse_into(Args, p, argv)
     validate(args)
     return args
