@@ -18,8 +18,9 @@ shield on and the paper's sensing (delay + noise + bias):
   agent-steps/s (= agent-substeps/s / substeps) — the other batched multi-agent simulator.
 
 Also: memory per scene (bytes of the core's arrays at B scenes), and compile cost — the
-time from a fresh interpreter's ``import colav_env`` to the first step, with the on-disk
-numba cache emptied (cold) and filled (warm), each in a subprocess.
+time from a fresh interpreter's imports to the first step of the plain PettingZoo env, the
+shielded one and the shielded VecEnv (:data:`FRONTS`), each in a subprocess with a numba
+cache of its own, emptied (cold) and then filled (warm).
 """
 
 from __future__ import annotations
@@ -138,26 +139,41 @@ def vmas_rate(num_envs: int, steps: int, repeats: int) -> float:
     return num_envs * len(env.agents) * steps / med
 
 
-def compile_cost() -> dict[str, float]:
-    """Seconds from a fresh interpreter's import to the first shielded step, cold and warm."""
-    code = (
-        "import time; t0 = time.perf_counter(); import numpy as np; import colav_env; "
-        "from shields import AvoidanceShield; "
+#: the fronts whose import → first step :func:`compile_cost` times, each its own program
+FRONTS = {
+    "plain PettingZoo env": (
+        "import colav_env; e = colav_env.colav_v0.parallel_env(); e.reset(seed=0); "
+        "e.step({a: np.zeros(2) for a in e.agents})"
+    ),
+    "shielded PettingZoo env": (
+        "import colav_env; from shields import AvoidanceShield; "
         "e = AvoidanceShield(colav_env.colav_v0.parallel_env()); e.reset(seed=0); "
-        "e.step({a: np.zeros(2) for a in e.agents}); "
+        "e.step({a: np.zeros(2) for a in e.agents})"
+    ),
+    "shielded VecEnv (128 scenes)": (
         "import shields; v = shields.make_vec_env(128, seed=0); v.reset(); "
-        "v.step(np.zeros((256, 2), np.float32)); print(time.perf_counter() - t0)"
-    )
+        "v.step(np.zeros((256, 2), np.float32))"
+    ),
+}
+
+
+def compile_cost() -> dict[str, dict[str, float]]:
+    """Per front of :data:`FRONTS`: seconds from a fresh interpreter's imports to its first
+    step, ``cold`` (an empty numba cache of its own) and then ``warm`` (that cache filled)."""
     out = {}
-    cache = tempfile.mkdtemp(prefix="colav-numba-cache-")
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-    try:
-        for label in ("cold", "warm"):
-            res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                                 text=True, cwd=REPO, check=True)  # fmt: skip
-            out[label] = float(res.stdout.strip().splitlines()[-1])
-    finally:
-        shutil.rmtree(cache, ignore_errors=True)
+    for front, body in FRONTS.items():
+        code = (f"import time; t0 = time.perf_counter(); import numpy as np; {body}; "
+                "print(time.perf_counter() - t0)")  # fmt: skip
+        cache = tempfile.mkdtemp(prefix="colav-numba-cache-")
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, COLAV_QUIET_COMPILE="1")
+        out[front] = {}
+        try:
+            for label in ("cold", "warm"):
+                res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                     text=True, cwd=REPO, check=True)  # fmt: skip
+                out[front][label] = float(res.stdout.strip().splitlines()[-1])
+        finally:
+            shutil.rmtree(cache, ignore_errors=True)
     return out
 
 
@@ -255,7 +271,9 @@ def main() -> int:
            "history_bytes_per_scene": core.hist.nbytes / B}  # fmt: skip
     if not a.no_compile_cost:
         cc = compile_cost()
-        print(f"import → first step: cold cache {cc['cold']:.1f} s, warm cache {cc['warm']:.1f} s")
+        for front, t in cc.items():
+            print(f"import → first step, {front}: cold cache {t['cold']:.1f} s, "
+                  f"warm cache {t['warm']:.1f} s")  # fmt: skip
         out["import_to_first_step_s"] = cc
     if a.json:
         a.json.write_text(json.dumps(out, indent=2) + "\n")
