@@ -260,3 +260,34 @@ def test_designs_at_four_and_more_agents_are_the_same_design():
         for N in (3, 4, 8)
     }
     assert sig[4] == sig[8] and sig[3] != sig[4]
+
+
+def test_evaluate_takes_r_k_and_crosstalk_from_the_run_it_evaluates(tmp_path, capsys):
+    """A run trained with --R 7 --obs-neighbours 3 --crosstalk 0.1 is evaluated at N = 8
+    with those values without repeating them (at the default R = 5.5 m the N = 8 design is
+    infeasible, and its observations would not fit); a flag given still wins, and a broken
+    config.json is refused with one line naming it."""
+    out = tmp_path / "run"
+    ppo.train(ppo.parse_args(["--n-agents", "4", "--scenario", "circle", "--R", "7",
+                              "--obs-neighbours", "3", "--crosstalk", "0.1",
+                              "--timesteps", "128", "--out", str(out), *TINY]))  # fmt: skip
+    capsys.readouterr()
+    j = tmp_path / "e.json"
+    base = ["--policy", str(out), "--n-agents", "8", "--scenario", "circle", "--episodes", "2",
+            "--max-cycles", "20", "--no-progress", "--json", str(j)]  # fmt: skip
+    assert ev.main(base) == 0
+    assert f"from {out / 'config.json'}: --R 7.0 --obs-neighbours 3 --crosstalk 0.1" in (
+        capsys.readouterr().err
+    )
+    summary = json.loads(j.read_text())["config"]
+    assert summary["crosstalk"] == 0.1 and summary["env_options"]["R"] == "7.0"
+    assert summary["env_options"]["obs_neighbours"] == "3"
+    assert ev.main([*base, "--R", "8", "--crosstalk", "0.05"]) == 0
+    summary = json.loads(j.read_text())["config"]
+    assert summary["crosstalk"] == 0.05 and summary["env_options"]["R"] == "8.0"
+    assert "--obs-neighbours 3" in capsys.readouterr().err
+    (out / "config.json").write_text("{not json")
+    assert ev.main(base) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"train.evaluate: {out / 'config.json'}: not a train.ppo run record")
+    assert "\n" not in err

@@ -270,7 +270,8 @@ class Args(RayArgs, EnvArgs):
     env's from :class:`train.env_args.EnvArgs`)."""
 
     policy: str = "goal"
-    """random, goal, aggressive, or a train.ppo run directory (policy.safetensors); see
+    """random, goal, aggressive, or a train.ppo run directory (policy.safetensors; its
+    config.json supplies --R, --obs-neighbours and --crosstalk when they are not given); see
     --trust-pickle for SB3 .zip and RLlib checkpoints"""
     trust_pickle: bool = False
     """allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint):
@@ -310,12 +311,50 @@ class Args(RayArgs, EnvArgs):
     """show a progress bar"""
 
 
+#: the flags a train.ppo run's config.json supplies when the command line leaves them out:
+#: they decide whether its policy fits the env (obs_neighbours) and whether a design exists
+#: for the env it was trained in (R, crosstalk)
+RUN_FLAGS = ("R", "obs_neighbours", "crosstalk")
+
+
+def with_run_flags(a: Args, given: set[str]) -> tuple[Args, dict[str, Any]]:
+    """``a`` with :data:`RUN_FLAGS` not in ``given`` taken from the run directory
+    ``a.policy``'s ``config.json`` (a train.ppo record), and those taken. A policy that is
+    not a directory with a ``config.json`` changes nothing; an unreadable one is refused
+    (``ValueError`` naming the file)."""
+    import dataclasses
+    import json
+
+    record = Path(a.policy) / "config.json"
+    if not record.is_file():
+        return a, {}
+    try:
+        saved = json.loads(record.read_text())["args"]
+        if not isinstance(saved, dict):
+            raise TypeError(f"'args' is a {type(saved).__name__}")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{record}: not a train.ppo run record ({exc!r})") from exc
+    wanted = [k for k in RUN_FLAGS if k not in given and saved.get(k) is not None]
+    if a.rule != "law":  # the crosstalk share is the law's design option only
+        wanted = [k for k in wanted if k != "crosstalk"]
+    taken = {k: saved[k] for k in wanted}
+    return dataclasses.replace(a, **taken), taken
+
+
 def main(argv: list[str] | None = None) -> int:
-    from train.cli import Interrupts, dataclass_parser, parse_into
+    from train.cli import Interrupts, dataclass_parser, given_fields, parse_into
     from train.ray_cluster import Evaluation, maybe_ray
 
     p = dataclass_parser(Args, prog="python -m train.evaluate", description=__doc__)
     a = parse_into(Args, p, argv)
+    try:
+        a, taken = with_run_flags(a, given_fields(p, argv))
+    except ValueError as exc:
+        print(f"train.evaluate: {exc}", file=sys.stderr)
+        return 2
+    if taken:
+        flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in taken.items())
+        print(f"train.evaluate: from {Path(a.policy) / 'config.json'}: {flags}", file=sys.stderr)
 
     def work():
         if a.episodes < 1 or a.n_scenes < 1:
