@@ -209,3 +209,11 @@ def test_fig5_marks_the_conflict_radii_and_is_in_metres():
         assert ax.get_ylabel().endswith("[m]") and ax.get_xlabel() == "t [s]"
     finally:
         plt.close(fig)
+
+
+def test_the_two_designs_write_to_different_default_directories():
+    from train import reproduce_paper as rp
+
+    assert rp.Args().out == "results/paper"
+    assert rp.Args(design="optimal").out == "results/paper_optimal"
+    assert rp.Args(design="optimal", out="x").out == "x"

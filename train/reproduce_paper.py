@@ -84,8 +84,10 @@ STALL_SPEED = 0.05  # [m/s]: slower than this at t = 20 s without arriving count
 class Args:
     """Command-line arguments (``python -m train.reproduce_paper --help``)."""
 
-    out: str = "results/paper"
-    """output directory for fig4_trajectories.png, fig5_distance.png, summary.json, paper.gif"""
+    out: str | None = None
+    """output directory for fig4_trajectories.png, fig5_distance.png, summary.json, paper.gif
+    (None: results/paper, or results/paper_optimal with --design optimal, so the two designs'
+    results do not overwrite each other)"""
     design: Literal["paper", "optimal"] = "paper"
     """'paper': the paper's design, r = 2.33 m with theta rounded up to 0.01 rad (theta =
     (0.63, 0.66) rad, r_bar = (3.81, 3.88) m); 'optimal': the solver's own optimum for this
@@ -102,6 +104,9 @@ class Args:
     def __post_init__(self) -> None:
         if self.design not in ("paper", "optimal"):
             raise ValueError(f"--design must be 'paper' or 'optimal', got {self.design!r}")
+        if self.out is None:
+            default = "results/paper" if self.design == "paper" else "results/paper_optimal"
+            object.__setattr__(self, "out", default)
         for name in ("seeds", "substeps"):
             vals = getattr(self, name)
             if not vals:
