@@ -507,3 +507,17 @@ def test_cli_n_agents_from_the_lists(capsys):
     assert json.loads(out) == design(**spec).to_dict()
     code, out, err = run_cli(capsys, "--mu", "50", "60", "60")  # eta's default has 2 values
     assert code == 2 and "--eta has 2 values but another per-agent option has 3" in err
+
+
+@pytest.mark.parametrize(
+    "n_agents, R, feasible, infeasible",
+    [(2, 5.5, 0.0186, 0.019), (3, 7.0, 0.233, 0.234), (4, 7.0, 0.147, 0.148)],
+)
+def test_the_largest_crosstalk_shares_the_readme_names(n_agents, R, feasible, infeasible):
+    from colav_env import colav_v0
+    from shields import InfeasibleDesignError, design_for
+
+    env = colav_v0.parallel_env(n_agents=n_agents, R=R)
+    assert design_for(env, crosstalk=feasible).r > 0
+    with pytest.raises(InfeasibleDesignError):
+        design_for(env, crosstalk=infeasible)
