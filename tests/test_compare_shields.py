@@ -46,6 +46,7 @@ def test_compare_rows_have_every_field_and_the_law_keeps_omega():
                     "filter_us_range"):  # fmt: skip
             assert key in w, key
         assert w["episodes"] == 16
+        assert w["us_per_agent_substep"] > 0  # timed after the sensing's rows, filled in
     law = rows[1]
     assert law["hypotheses_hold"] is True and law["violations"] == 0
     assert rows[0]["violations"] > 0 and rows[0]["intervention"] == 0.0
@@ -118,6 +119,11 @@ def test_a_filter_cost_is_paired_and_never_printed_negative():
     assert cells["none"] == "–" and cells["law"] == "+0.100 [+0.100, +0.100]"
     assert cells["cbf"] == "not resolved [-0.100, +0.200]"
     assert cells["fast"] == "not resolved [-0.100, -0.100]"
+    pending = {"us_per_agent_substep": None, "filter_us": None, "filter_us_range": None}
+    assert cs._cost_cell(pending) == "not timed yet"
+    assert (
+        cs._cost_cell(c["law"] | {"us_per_agent_substep": 1.1}) == "1.100 (+0.100 [+0.100, +0.100])"
+    )
 
 
 def test_a_shield_that_cannot_be_built_at_a_scale_is_marked_not_skipped_silently(tmp_path):

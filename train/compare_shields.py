@@ -204,7 +204,9 @@ def compare(
 ) -> list[dict[str, Any]]:
     """Every row of the comparison (module docstring), in the order of :func:`row_plan`.
 
-    :param on_row: called with each row as soon as it is finished (to save it)
+    :param on_row: called with each row as soon as it is finished (to save it); its timing
+        fields are ``None`` until every row of its sensing is done, then
+        :func:`step_costs` fills them in place (its kernels compiled by the rows by then)
     """
     base = make_config(**env_kwargs)
     pols = dict.fromkeys(policies) | dict(models or {})
@@ -213,7 +215,7 @@ def compare(
         config = sensing_config(base, sensing)
         r = design_for(config).r  # Ω of this sensing: the same for every shield
         built = {shield: controller_for(shield, config) for shield in shields}
-        cost = step_costs(config, {"none": None} | {k: c for k, (c, _) in built.items()})
+        first = len(rows)
         for shield in shields:
             ctl, hyp = built[shield]
             for pname, spec in pols.items():
@@ -221,16 +223,21 @@ def compare(
                 res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed,
                                          shield=False, controller=ctl, r=r,
                                          info_means=MEANS, n_scenes=n_scenes)  # fmt: skip
-                rows.append(_labelled(res, shield, sensing, pname, hyp, r, config, cost))
+                rows.append(_labelled(res, shield, sensing, pname, hyp, r, config))
                 if on_row is not None:
                     on_row(rows[-1])
         if lagrangian:
             pol = ev.load_policy(lagrangian, config, seed, trust_pickle=trust_pickle)
             res, _ = ev.run_episodes(config, pol, episodes=episodes, seed=seed, shield=False,
                                      r=r, info_means=MEANS, n_scenes=n_scenes)  # fmt: skip
-            rows.append(_labelled(res, "none", sensing, LAGRANGIAN, None, r, config, cost))
+            rows.append(_labelled(res, "none", sensing, LAGRANGIAN, None, r, config))
             if on_row is not None:
                 on_row(rows[-1])
+        cost = step_costs(config, {"none": None} | {k: c for k, (c, _) in built.items()})
+        for row in rows[first:]:
+            c = cost[row["shield"]]
+            row.update(us_per_agent_substep=c["us"], filter_us=c["filter_us"],
+                       filter_us_range=c["filter_us_range"])  # fmt: skip
     return rows
 
 
@@ -256,13 +263,20 @@ def row_plan(
     return keys
 
 
-def _labelled(res, shield, sensing, policy, hyp, r, config, cost) -> dict[str, Any]:
+def _labelled(res, shield, sensing, policy, hyp, r, config) -> dict[str, Any]:
     row = {"shield": shield, "sensing": sensing, "policy": policy, "hypotheses_hold": hyp}
     row |= _row(res, r=r, r_star=config.r_star)
-    row["us_per_agent_substep"] = cost[shield]["us"]
-    row["filter_us"] = cost[shield]["filter_us"]
-    row["filter_us_range"] = cost[shield]["filter_us_range"]
+    # timed once every row of the sensing is done (compare)
+    row |= {"us_per_agent_substep": None, "filter_us": None, "filter_us_range": None}
     return row
+
+
+def _cost_cell(w: dict[str, Any]) -> str:
+    """The step cost and the filter's as the table prints them ("not timed yet" while the
+    sensing's rows are still running)."""
+    if w["us_per_agent_substep"] is None:
+        return "not timed yet"
+    return f"{w['us_per_agent_substep']:.3f} ({_filter_cell(w)})"
 
 
 def _filter_cell(w: dict[str, Any]) -> str:
@@ -296,7 +310,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"| {100 * w['success_rate']:.1f}% | {'–' if ttg is None else f'{ttg:.2f}'} "
             f"| {w['intervention']:.3f} | {100 * w['infeasible']:.2f}% "
             f"| {w['min_distance']['min']:.2f} (q05 {w['min_distance']['q05']:.2f}) "
-            f"| {w['us_per_agent_substep']:.3f} ({_filter_cell(w)}) |"
+            f"| {_cost_cell(w)} |"
         )
     lines.append("")
     lines.append("✓/✗: Theorem 4.1's hypotheses hold / fail for the avoidance row.")
