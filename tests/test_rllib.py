@@ -86,6 +86,10 @@ def _check_run(out, iterations: int = 2, batch: int = 200) -> None:
     rows = json.loads((out / "metrics.json").read_text())
     assert [r["iteration"] for r in rows] == list(range(1, iterations + 1))
     assert [r["env_steps"] for r in rows] == [batch * (i + 1) for i in range(iterations)]
+    from tests.test_tb import scalars
+
+    tb = scalars(out / "tb")  # TensorBoard scalars of the same rows, stepped by env steps
+    assert [s for s, _ in tb["colav/agent_steps"]] == [r["env_steps"] for r in rows]
     last = rows[-1]
     assert last["agent_steps"] == 2 * last["env_steps"]  # both agents act every step
     assert last["episodes"] >= 5  # 40-step episodes: every batch of 200 finishes some

@@ -207,6 +207,11 @@ def test_mappo_cli_trains_and_saves(tmp_path):
     assert metrics["design"]["r"] > 0
     rows = metrics["iterations"]
     assert [r["frames"] for r in rows] == [120, 240]
+    from tests.test_tb import scalars
+
+    tb = scalars(out / "tb")  # the same numbers as TensorBoard scalars, stepped by frames
+    assert [s for s, _ in tb["colav/reward"]] == [120, 240]
+    assert [v for _, v in tb["colav/reward"]] == pytest.approx([r["reward"] for r in rows])
     for row in rows:
         for key in ("reward", "cost", "collision_rate", "episode_return", "loss_critic"):
             assert key in row

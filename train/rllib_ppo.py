@@ -20,7 +20,8 @@ stack (RLModule, Learner, EnvRunner, ConnectorV2) is used, as in Ray 2.60.
 ``shields`` and ``train`` packages of this checkout are shipped to its workers.
 
 ``DIR/`` receives ``checkpoint/`` (``Algorithm.save_to_path``; load it with
-``ray.rllib.algorithms.algorithm.Algorithm.from_checkpoint``), ``metrics.json`` (one row
+``ray.rllib.algorithms.algorithm.Algorithm.from_checkpoint``), ``tb/`` (each row's numbers as
+TensorBoard scalars ``colav/<name>``), ``metrics.json`` (one row
 per iteration: episode return mean, episode length, collision / Ω-cost / success rates,
 minimum distance, shield activity, steps and time; episode metrics are RLlib's running
 means over the last ``metrics_window`` episodes, ``null`` before the first episode ends)
@@ -443,10 +444,14 @@ def train(args: Args) -> Path:
             )
             rows: list[dict[str, Any]] = []
             t0 = time.perf_counter()
+            from train.tb import Scalars
+
+            tb = Scalars(out / "tb")
             for it in range(1, args.iterations + 1):
                 row = metrics_row(algo.train(), it, time.perf_counter() - t0)
                 rows.append(row)
                 atomic_write_json(out / "metrics.json", rows)
+                tb.write(row, row["env_steps"], skip=("iteration", "env_steps"))
                 print(
                     f"iter {it:4d}  env steps {row['env_steps']:8d}  "
                     f"return {_fmt(row['episode_return_mean'])}  "
@@ -456,6 +461,7 @@ def train(args: Args) -> Path:
                 )
                 if args.checkpoint_every and it % args.checkpoint_every == 0:
                     algo.save_to_path(str(ckpt))
+            tb.close()
             algo.save_to_path(str(ckpt))
         finally:
             algo.stop()

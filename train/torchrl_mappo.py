@@ -14,7 +14,8 @@ reward; it is therefore built for one N. IPPO's critic reads only the agent's ow
 observation (shared parameters).
 
 ``DIR/`` receives ``policy.pt`` (the actor's ``state_dict``; rebuild it with
-:func:`make_actor`) and ``metrics.json``: these arguments, the shield design, and per
+:func:`make_actor`), ``tb/`` (each iteration's metrics as TensorBoard scalars
+``colav/<name>``) and ``metrics.json``: these arguments, the shield design, and per
 iteration the mean per-agent reward per step, the mean episode return, the cost (fraction
 of steps inside Ω, distance ≤ r), the collision rate (fraction of the episodes that ended
 in the iteration and ended in a collision; ``null`` when none ended), the minimum distance
@@ -298,6 +299,9 @@ def train(args: Args) -> dict:
 
     history = []
     frames, t0 = 0, time.perf_counter()
+    from train.tb import Scalars
+
+    tb = Scalars(out / "tb")
     for it, batch in enumerate(collector):
         frames += batch.numel()
         with torch.no_grad():  # GAE over each env's time axis (the batch is (n_envs, T))
@@ -334,7 +338,9 @@ def train(args: Args) -> dict:
         )
         # no episode ended in the batch: the per-episode means are undefined (null in JSON)
         history.append({k: None if v != v else v for k, v in row.items()})
+        tb.write(row, frames, skip=("iteration", "frames"))
     collector.shutdown()  # also closes the envs
+    tb.close()
 
     metrics = {
         "algorithm": "IPPO" if args.ippo else "MAPPO",
