@@ -44,7 +44,9 @@ def test_ppo_logs_lambda_to_progress_csv(tmp_path):
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(32 * 8 * 3, callback=DualAscent(env))
-    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    model.logger.close()  # SB3 leaves its CSV file open; unclosed, it warns in a later test
+    with open(tmp_path / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
     lams = [float(r["lagrangian/lambda"]) for r in rows if r.get("lagrangian/lambda")]
     assert len(lams) >= 2 and all(v >= 0 for v in lams)
 
@@ -65,6 +67,7 @@ def test_train_ppo_lagrangian_logs_lambda_and_refuses_a_shield(tmp_path):
                            "--n-epochs", "1", "--max-cycles", "40", "--out", str(out),
                            "--no-progress-bar", "--no-sb3-zip"])  # fmt: skip
     ppo.train(args)
-    rows = list(csv.DictReader(open(out / "progress.csv")))
+    with open(out / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
     lams = [float(r["lambda"]) for r in rows]
     assert len(lams) >= 2 and all(np.isfinite(lams)) and min(lams) >= 0

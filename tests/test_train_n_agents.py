@@ -277,7 +277,7 @@ def test_evaluate_takes_r_k_and_crosstalk_from_the_run_it_evaluates(tmp_path, ca
             "--max-cycles", "20", "--no-progress", "--json", str(j)]  # fmt: skip
     assert ev.main(base) == 0
     assert f"from {out / 'config.json'}: --R 7.0 --obs-neighbours 3 --crosstalk 0.1" in (
-        capsys.readouterr().err
+        capsys.readouterr().out
     )
     summary = json.loads(j.read_text())["config"]
     assert summary["crosstalk"] == 0.1 and summary["env_options"]["R"] == "7.0"
@@ -285,7 +285,7 @@ def test_evaluate_takes_r_k_and_crosstalk_from_the_run_it_evaluates(tmp_path, ca
     assert ev.main([*base, "--R", "8", "--crosstalk", "0.05"]) == 0
     summary = json.loads(j.read_text())["config"]
     assert summary["crosstalk"] == 0.05 and summary["env_options"]["R"] == "8.0"
-    assert "--obs-neighbours 3" in capsys.readouterr().err
+    assert "--obs-neighbours 3" in capsys.readouterr().out
     (out / "config.json").write_text("{not json")
     assert ev.main(base) == 2
     err = capsys.readouterr().err.strip()

@@ -319,7 +319,8 @@ RUN_FLAGS = ("R", "obs_neighbours", "crosstalk")
 
 def with_run_flags(a: Args, given: set[str]) -> tuple[Args, dict[str, Any]]:
     """``a`` with :data:`RUN_FLAGS` not in ``given`` taken from the run directory
-    ``a.policy``'s ``config.json`` (a train.ppo record), and those taken. A policy that is
+    ``a.policy``'s ``config.json`` (a train.ppo record) where the run's value is not the
+    default, and those taken. A policy that is
     not a directory with a ``config.json`` changes nothing; an unreadable one is refused
     (``ValueError`` naming the file)."""
     import dataclasses
@@ -334,7 +335,9 @@ def with_run_flags(a: Args, given: set[str]) -> tuple[Args, dict[str, Any]]:
             raise TypeError(f"'args' is a {type(saved).__name__}")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{record}: not a train.ppo run record ({exc!r})") from exc
-    wanted = [k for k in RUN_FLAGS if k not in given and saved.get(k) is not None]
+    defaults = Args()
+    wanted = [k for k in RUN_FLAGS if k not in given and saved.get(k) is not None
+              and saved[k] != getattr(defaults, k)]  # fmt: skip
     if a.rule != "law":  # the crosstalk share is the law's design option only
         wanted = [k for k in wanted if k != "crosstalk"]
     taken = {k: saved[k] for k in wanted}
@@ -354,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if taken:
         flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in taken.items())
-        print(f"train.evaluate: from {Path(a.policy) / 'config.json'}: {flags}", file=sys.stderr)
+        print(f"train.evaluate: from {Path(a.policy) / 'config.json'}: {flags}", flush=True)
 
     def work():
         if a.episodes < 1 or a.n_scenes < 1:
