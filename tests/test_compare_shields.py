@@ -133,3 +133,23 @@ def test_a_shield_that_cannot_be_built_at_a_scale_is_marked_not_skipped_silently
     assert scale == 3.0 and "detection radius" in entry["not_applicable"]
     ev.figure_error_sweep(tmp_path / "s.png", sweep, cs.SWEEP_PANELS)  # draws what it can
     assert (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_error_sweep_series_that_coincide_stay_visible(tmp_path, monkeypatch):
+    """Two layers with the same rates at every scale (cbf under cbf_privileged in the old
+    figure): each gets its own marker and line style and a small sideways offset."""
+    from train import reports
+
+    drawn = {}
+    monkeypatch.setattr(reports, "atomic_savefig", lambda fig, path: drawn.setdefault("fig", fig))
+    entry = {key + s: v for key, _ in cs.SWEEP_PANELS for s, v in (("", 0.0), ("_ci95", [0, 0.1]))}
+    sweep = {name: [(1.0, entry), (2.0, entry)] for name in ("cbf", "cbf_privileged", "avoidance")}
+    reports.figure_error_sweep(tmp_path / "s.png", sweep, cs.SWEEP_PANELS, title="goal policy")
+    fig = drawn["fig"]
+    bars = fig.axes[0].containers  # one errorbar container per series, its data line first
+    assert [c.get_label() for c in bars] == list(sweep)
+    lines = [c.lines[0] for c in bars]
+    assert len({(ln.get_marker(), ln.get_linestyle()) for ln in lines}) == 3
+    xs = [tuple(ln.get_xdata()) for ln in lines]
+    assert len(set(xs)) == 3 and all(abs(x[0] - 1.0) < 0.1 for x in xs)  # offsets, small
+    assert fig._suptitle.get_text() == "goal policy"

@@ -592,7 +592,9 @@ class Comparison:
                 points = error_sweep(episodes=args.sweep_episodes, seed=args.seed,
                                      scales=args.sweep_scales, shields=self.shields,
                                      on_point=on_point, **args.env_options())  # fmt: skip
-                ev.figure_error_sweep(fig_dir / FIGURES[0], points, SWEEP_PANELS)
+                ev.figure_error_sweep(fig_dir / FIGURES[0], points, SWEEP_PANELS,
+                                      title="goal policy, the paper's sensing with every "
+                                      "error scaled")  # fmt: skip
                 rec.done(f"figure {FIGURES[0]}")
                 figure_head_on(
                     fig_dir / FIGURES[1], self.shields, seed=args.seed, **head_on_options(args)

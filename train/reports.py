@@ -237,28 +237,48 @@ def record_video(
 SWEEP_PANELS = (("collision_rate", "collision (≤ r*)"), ("violation_rate", "Ω violation (≤ r)"))
 
 
+#: (marker, line style) of the i-th series of a figure with several: no two alike, so a
+#: series drawn over another (equal rates) still shows
+SERIES_STYLES = tuple(zip("osD^vPX*", ("-", "--", "-.", ":") * 2, strict=True))
+#: the horizontal offset between neighbouring series of the error sweep, as a share of the
+#: smallest gap between scales (coincident points side by side, not on top of each other)
+DODGE = 0.06
+
+
 def figure_error_sweep(path: Path, sweep: dict[str, list[tuple[float, dict[str, Any]]]],
-                       panels: Sequence[tuple[str, str]] = SWEEP_PANELS) -> None:  # fmt: skip
+                       panels: Sequence[tuple[str, str]] = SWEEP_PANELS, *,
+                       title: str | None = None) -> None:  # fmt: skip
     """One panel per (key, label) of ``panels``: that rate (with its 95% CI) of every run of
-    ``sweep`` against the sensing-error scale; a point marked ``not_applicable`` is left out."""
+    ``sweep`` against the sensing-error scale; a point marked ``not_applicable`` is left out.
+    Each series has its own marker and line style (:data:`SERIES_STYLES`) and is shifted
+    sideways by a small, labelled offset (:data:`DODGE`), so equal rates stay visible;
+    ``title`` says what was swept (e.g. the policy and sensing)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
-    for name, pts in sweep.items():
-        pts = [p for p in pts if "not_applicable" not in p[1]]
-        if not pts:
-            continue
-        x = np.array([p[0] for p in pts])
+    scales = sorted({p[0] for pts in sweep.values() for p in pts})
+    gap = min(np.diff(scales)) if len(scales) > 1 else 1.0
+    names = [name for name, pts in sweep.items() if any("not_applicable" not in p[1] for p in pts)]
+    for i, name in enumerate(names):
+        pts = [p for p in sweep[name] if "not_applicable" not in p[1]]
+        shift = (i - (len(names) - 1) / 2) * DODGE * gap
+        x = np.array([p[0] for p in pts]) + shift
+        marker, ls = SERIES_STYLES[i % len(SERIES_STYLES)]
         for ax, (key, _) in zip(axes[0], panels, strict=True):
             y = np.array([p[1][key] for p in pts])
             ci = np.array([p[1][key + "_ci95"] for p in pts])
-            ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=name)
+            ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker=marker, ls=ls,
+                        capsize=3, label=name, color=f"C{i}")  # fmt: skip
     for ax, (_, what) in zip(axes[0], panels, strict=True):
         ax.axvline(1.0, color="gray", ls=":", lw=1)
-        ax.set(xlabel="sensing error / designed Δ", ylabel=f"{what} rate", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=8)
+        ax.set(xlabel="sensing error / designed Δ (series offset sideways for legibility)",
+               ylabel=f"{what} rate", ylim=(-0.02, 1.02))  # fmt: skip
+        if names:
+            ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     atomic_savefig(fig, path)
