@@ -1,12 +1,18 @@
-"""python -m shields.precompile: the targets, its refusals, and that a target compiles the
-kernels an env of its kind then finds (the serial step of the plain env, here)."""
+"""python -m shields.precompile: the targets, its refusals, and that a target leaves in
+numba's cache the kernel an env of its kind then loads (the plain env's serial step)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
-from colav_env import colav_v0
 from shields import precompile
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_targets_cover_every_rule_and_kind_and_refuse_unknown_ones():
@@ -30,13 +36,27 @@ def test_cli_lists_and_refuses_with_the_value(capsys):
     assert exc.value.code == 2 and "--jobs must be >= 1, got 0" in capsys.readouterr().err
 
 
-def test_a_target_compiles_what_the_env_then_uses(capsys):
-    assert precompile.main(["--rules", "none", "--kinds", "serial"]) == 0
-    out = capsys.readouterr().out
-    assert "none             serial" in out and "done in" in out
-    env = colav_v0.parallel_env()
-    env.reset(seed=0)
-    env.step({a: env.action_space(a).sample() for a in env.agents})
-    # the same kernel object, compiled for the same argument types: nothing new to compile
-    kernel = env.unwrapped.core._kernels.serial
-    assert len(kernel.signatures) == 1
+def test_a_target_writes_the_kernel_an_env_of_its_kind_loads(tmp_path):
+    """In a fresh process with an empty numba cache, precompiling the plain env's serial
+    kernel leaves that kernel (named by the controller it binds) in the cache, and an env
+    started afterwards in another process finds it there: it compiles nothing new."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    done = subprocess.run([sys.executable, "-m", "shields.precompile", "--rules", "none",
+                           "--kinds", "serial"], env=env, capture_output=True, text=True,
+                          cwd=REPO, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "none             serial" in done.stdout and "done in" in done.stdout
+    index = sorted(p.name for p in (tmp_path / "cache").rglob("*.nbi"))
+    assert any("_step_serial_colav_env_controller_damped" in name for name in index), index
+    code = (
+        "import numpy as np; from colav_env import colav_v0\n"
+        "e = colav_v0.parallel_env(); e.reset(seed=0)\n"
+        "e.step({a: np.zeros(2) for a in e.agents})\n"
+        "k = e.unwrapped.core._kernels.serial\n"
+        "print(len(k.signatures), k.stats.cache_hits.most_common(1)[0][1], "
+        "sum(k.stats.cache_misses.values()))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, cwd=REPO, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "1", "0"]  # one signature, loaded from the cache
