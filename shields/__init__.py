@@ -15,6 +15,7 @@ TorchRL env :func:`shields.torchrl.make_env`).
 from __future__ import annotations
 
 from shields import law
+from shields.arrays import shield_filter
 from shields.cbf import CBFShield, cbf_controller
 from shields.conditions import Design, InfeasibleDesignError, design
 from shields.crowd import CrowdDesign, CrowdShield, crowd_controller, crowd_design
@@ -32,6 +33,7 @@ from shields.single import ColavSingleEnv, register_gymnasium
 
 __all__ = [
     "law",
+    "filter",
     "Design",
     "InfeasibleDesignError",
     "design",
@@ -67,5 +69,8 @@ def __getattr__(name: str):
         )
     raise AttributeError(f"module 'shields' has no attribute {name!r}")
 
+
+#: the law as an array function for any environment (:func:`shields.arrays.shield_filter`)
+filter = shield_filter  # noqa: A001  (the name users call: shields.filter)
 
 register_gymnasium()
