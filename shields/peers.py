@@ -1,0 +1,386 @@
+"""The law on other simulators: their integrator mapped onto the paper's model, a design
+solved from their own constants, and a shield for any PettingZoo parallel env
+(:class:`ShieldedParallelEnv`), with MPE2's ``simple_spread`` as the built-in case
+(:func:`mpe2_shield`). The derivation is ``docs/other_envs.md``.
+
+A peer's agent is a damped double integrator stepped by Euler: every step of τ seconds its
+velocity is multiplied by (1 − d) and the commanded acceleration w (force / mass, at most
+μ̄_i in norm) is added times τ; its position moves by τ times a velocity. That is the
+paper's q̈ = w − k q̇ with k = d/τ, sampled every τ:
+
+- ``"semi-implicit"`` (v first, then q with the new v; VMAS with one substep): the design
+  for a zero-order hold of τ (:func:`shields.design` with ``hold=τ``) certifies it, between
+  samples too (``docs/other_envs.md``, "semi-implicit Euler").
+- ``"explicit"`` (q with the old v first, then v; MPE2): the command computed at a sample
+  moves the agent one step later, which is the semi-implicit system measuring one step
+  late: the same design with Δ_i + τ (η_i + max_j η_j) (``docs/other_envs.md``,
+  "explicit Euler").
+
+Between samples both move every agent on a straight segment, so the distance over a step
+is checked exactly (:func:`segment_min_distance`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pettingzoo.utils import BaseParallelWrapper
+
+from shields.arrays import FILTER_INFO, shield_filter
+from shields.conditions import Design, design
+from shields.law import saturate
+
+__all__ = [
+    "Integrator",
+    "peer_design",
+    "segment_min_distance",
+    "bound_semi_implicit",
+    "ShieldedParallelEnv",
+    "mpe2_shield",
+    "mpe2_reserve",
+    "mpe2_pursuit",
+    "PEER_INFO",
+]
+
+ORDERS = ("semi-implicit", "explicit")
+#: the infos :class:`ShieldedParallelEnv` adds to every agent's: the law's
+#: (:data:`shields.arrays.FILTER_INFO`) and the exact minimum distance to another agent over
+#: the step, and whether it was a collision (<= r*)
+PEER_INFO = (*FILTER_INFO, "min_distance", "collision")
+
+
+@dataclass(frozen=True)
+class Integrator:
+    """A peer simulator's update of one agent per step.
+
+    :param dt: τ [s], the time between two evaluations of the law (one env step of the
+        peer; its policy step)
+    :param damping: d ∈ [0, 1]: the velocity is multiplied by (1 − d) every step
+    :param order: ``"semi-implicit"`` or ``"explicit"`` (module docstring)
+    """
+
+    dt: float
+    damping: float
+    order: str
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"Integrator.dt must be finite > 0, got {self.dt!r}")
+        if not (0 < self.damping <= 1):
+            raise ValueError(
+                f"Integrator.damping must be in (0, 1] (k = d/dt > 0 bounds the speed, "
+                f"Lemma 3.1; d > 1 reverses the velocity), got {self.damping!r}"
+            )
+        if self.order not in ORDERS:
+            raise ValueError(f"Integrator.order must be one of {ORDERS}, got {self.order!r}")
+
+    @property
+    def k(self) -> float:
+        """k = d/τ [1/s], the damping gain of eq. (2)."""
+        return self.damping / self.dt
+
+
+def peer_design(
+    integrator: Integrator,
+    *,
+    n_agents: int,
+    mu_bar: float,
+    r_star: float,
+    R: float,
+    delta: float = 0.0,
+    max_speed: float | None = None,
+    eps: float = 0.01,
+    speed_margin: float = 0.0,
+    crosstalk: float = 0.0,
+) -> Design:
+    """The design of Theorem 4.1 for a peer's integrator (``docs/other_envs.md``).
+
+    :param integrator: the peer's step (:class:`Integrator`)
+    :param n_agents: N >= 2
+    :param mu_bar: μ̄ [m/s²], the largest acceleration the shield commands (at most the
+        peer's force limit over the mass, as a disc); the speed bound is η = μ̄/k
+    :param r_star: collision distance r* [m] (e.g. the sum of two agents' radii)
+    :param R: detection radius [m] (the law reads neighbours within R)
+    :param delta: Δ [m], the bound on the shield's measurement error of a position
+    :param max_speed: the peer's speed clamp [m/s], if any: it must not bind (η <= it),
+        since a clamp that acts is not the model
+    :param eps, speed_margin, crosstalk: as in :func:`shields.design`
+    :raises ValueError: a hypothesis that cannot hold, with the values
+    :raises shields.InfeasibleDesignError: no design fits (from :func:`shields.design`)
+    """
+    if not (math.isfinite(mu_bar) and mu_bar > 0):
+        raise ValueError(f"mu_bar must be finite > 0, got {mu_bar!r}")
+    eta = mu_bar / integrator.k
+    if max_speed is not None and eta > max_speed:
+        raise ValueError(
+            f"the speed bound eta = mu_bar/k = {mu_bar}/{integrator.k} = {eta} m/s exceeds the "
+            f"peer's max_speed {max_speed} m/s: its clamp would act, which the proof does not "
+            f"model; use mu_bar <= {max_speed * integrator.k}"
+        )
+    if not (math.isfinite(delta) and delta >= 0):
+        raise ValueError(f"delta must be finite >= 0, got {delta!r}")
+    stale = 2.0 * eta * integrator.dt if integrator.order == "explicit" else 0.0
+    N = int(n_agents)
+    return design(
+        mu=(2.0 * mu_bar,) * N,
+        eta=(eta,) * N,
+        delta=(delta + stale,) * N,
+        R=(R,) * N,
+        r_star=r_star,
+        eps=eps,
+        hold=integrator.dt,
+        speed_margin=speed_margin,
+        crosstalk=crosstalk,
+    )
+
+
+def bound_semi_implicit(m, s, *, k: float, c: float, phi: float, hold: float,
+                        crosstalk: float = 0.0):  # fmt: skip
+    """G_i(m, s) [s]: the lower bound on β_ij(t_f)/(μ̄_i ‖q_ij(t_f)‖) at a first contact
+    t_f = t_N + s, s ∈ (0, τ], of the semi-implicit Euler system (``docs/other_envs.md``):
+    ``a [−a^m/k + τ Σ_{l=1}^{m} a^{l−1} g(c(s + lτ) + φ)] + τ g(cs + φ)`` with a = 1 − kτ,
+    g(ψ) = cos ψ − 2ρ cos(ψ/2) (ρ = ``crosstalk``). It is at least the zero-order hold's
+    F_i(m, s) of (S1) (:func:`shields.conditions.sampled.bound_hold`) wherever every angle
+    c(s + lτ) + φ, l <= m, is below π/2, which is why a design for the hold τ covers it."""
+    m = np.asarray(m)
+    s = np.asarray(s, dtype=float)
+    a = 1.0 - k * hold
+
+    def g(psi):
+        return np.cos(psi) - 2.0 * crosstalk * np.cos(0.5 * psi)
+
+    total = np.zeros(np.broadcast(m, s).shape)
+    top = int(np.max(m)) if m.size else 0
+    for l in range(1, top + 1):
+        total = total + np.where(l <= m, a ** (l - 1) * g(c * (s + l * hold) + phi), 0.0)
+    return a * (-np.power(a, m) / k + hold * total) + hold * g(c * s + phi)
+
+
+def segment_min_distance(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """The exact smallest distance over a step between agents that each move on a straight
+    segment from ``p0`` (N, n) to ``p1`` (N, n): (N, N), +inf on the diagonal."""
+    d0 = p0[:, None] - p0[None]
+    w = (p1[:, None] - p1[None]) - d0
+    ww = np.sum(w * w, -1)
+    t = np.where(ww > 0, np.clip(-np.sum(d0 * w, -1) / np.where(ww > 0, ww, 1.0), 0.0, 1.0), 0.0)
+    out = np.linalg.norm(d0 + t[..., None] * w, axis=-1)
+    np.fill_diagonal(out, np.inf)
+    return out
+
+
+class ShieldedParallelEnv(BaseParallelWrapper):
+    """The law of eqs. (2)–(5) on any PettingZoo parallel env of point agents: every step it
+    reads the agents' true positions and velocities, measures them (exactly, or with a
+    bounded error drawn from the wrapper's own Generator), turns each agent's action into its
+    objective acceleration, filters (:func:`shields.filter` with the peer's damping left to
+    the peer) and steps the env with the actions that command the filtered accelerations.
+
+    :param env: the parallel env
+    :param design: from :func:`peer_design` for this env's integrator and constants
+    :param state: ``state(env) -> (q, v)``, (N, n) arrays in ``env.possible_agents`` order
+    :param to_accel: ``to_accel(action) -> (n,)`` the acceleration an action commands
+    :param to_action: ``to_action(w) -> action`` commanding acceleration w (n,)
+    :param r_star: collision distance [m], for the ``collision`` info
+    :param noise: Δ_n [m]: each observer measures each other agent's position with an error
+        uniform in the ball of radius Δ_n (0: exact); must be <= the bound the design was
+        solved for
+    :param start_clearance: starts closer than this [m] are redrawn (a fresh reset of the
+        env, continuing its own random stream), since the theorem assumes starts outside
+        the conflict regions; default the design's largest h_i
+    :param shielded: as in :func:`shields.filter`
+    :param reserve: as in :func:`shields.filter`: the share of μ̄_i the env may add to a
+        command (e.g. :func:`mpe2_reserve`)
+    """
+
+    def __init__(
+        self,
+        env,
+        *,
+        design: Design,
+        state: Callable[[Any], tuple[np.ndarray, np.ndarray]],
+        to_accel: Callable[[Any], np.ndarray],
+        to_action: Callable[[np.ndarray], Any],
+        r_star: float,
+        noise: float = 0.0,
+        start_clearance: float | None = None,
+        shielded=None,
+        reserve: float = 0.0,
+        max_redraws: int = 1000,
+    ):
+        super().__init__(env)
+        self.design = design
+        self._state, self._to_accel, self._to_action = state, to_accel, to_action
+        self.r_star = float(r_star)
+        if not (math.isfinite(noise) and 0 <= noise):
+            raise ValueError(f"noise must be finite >= 0, got {noise!r}")
+        if noise > min(design.delta):
+            raise ValueError(
+                f"noise = {noise} m exceeds the sensing bound the design was solved for, "
+                f"min Delta_i = {min(design.delta)} m"
+            )
+        self.noise = float(noise)
+        self.start_clearance = (
+            float(max(design.h)) if start_clearance is None else float(start_clearance)
+        )
+        self.shielded = shielded
+        self.reserve = float(reserve)
+        self.max_redraws = int(max_redraws)
+        self._rng = np.random.default_rng()
+        self.mu_bar = np.asarray(design.mu_bar, dtype=float)
+
+    def _measure(self, q: np.ndarray) -> np.ndarray:
+        N, n = q.shape
+        if self.noise == 0:
+            return q
+        d = self._rng.normal(size=(N, N, n))
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        d *= self.noise * self._rng.uniform(size=(N, N, 1)) ** (1.0 / n)
+        return q[None] + d
+
+    def reset(self, seed=None, options=None):
+        self._rng = np.random.default_rng(seed)
+        obs, infos = self.env.reset(seed=seed, options=options)
+        for _ in range(self.max_redraws):
+            q, _ = self._state(self.env)
+            gaps = segment_min_distance(q, q)
+            if gaps.min() > self.start_clearance:
+                return obs, infos
+            obs, infos = self.env.reset(seed=None, options=options)
+        raise RuntimeError(
+            f"no start with every pair farther apart than {self.start_clearance} m in "
+            f"{self.max_redraws} draws: the design's conflict radii are too large for this "
+            f"env's start distribution"
+        )
+
+    def step(self, actions):
+        agents = list(self.env.possible_agents)
+        q, v = (np.asarray(a, dtype=float) for a in self._state(self.env))
+        u_o = np.stack([np.asarray(self._to_accel(actions[a]), dtype=float) for a in agents])
+        u_o = saturate(u_o, self.mu_bar)
+        w, info = shield_filter(q, v, self._measure(q), u_o, self.design,
+                                shielded=self.shielded, damping=False,
+                                reserve=self.reserve)  # fmt: skip
+        sent = {a: self._to_action(w[i]) for i, a in enumerate(agents) if a in actions}
+        obs, rew, term, trunc, infos = self.env.step(sent)
+        q1, _ = self._state(self.env)
+        gaps = segment_min_distance(q, np.asarray(q1, dtype=float))
+        low = gaps.min(axis=1)
+        for i, a in enumerate(agents):
+            if a in infos:
+                extra = {k: float(info[k][i]) for k in FILTER_INFO}
+                extra["min_distance"] = float(low[i])
+                extra["collision"] = float(low[i] <= self.r_star)
+                infos[a] = {**infos[a], **extra}
+        return obs, rew, term, trunc, infos
+
+
+# ------------------------------------------------------------------------------ MPE2
+def _mpe2_world(env):
+    world = getattr(env.unwrapped, "world", None)
+    if world is None:
+        raise TypeError(f"not an MPE2 env (no .unwrapped.world): {type(env.unwrapped).__name__}")
+    return world
+
+
+def mpe2_reserve(world, design: Design) -> float:
+    """The share D of μ̄ an MPE2 world may add to a command (``docs/other_envs.md``): the
+    float32 rounding of the action (at most 2⁻²³ of the command's norm) plus the soft
+    contact force of every other agent at a distance of at least r + ε, where the theorem
+    keeps them until a first contact: ``contact_force · m · log(1 + e^{−(r_ε − r*)/m})``
+    each (m the contact margin), over the mass."""
+    agents = list(world.agents)
+    margin, force = float(world.contact_margin), float(world.contact_force)
+    r_star = 2.0 * max(float(a.size) for a in agents)
+    gap = design.r_eps - r_star
+    contact = force * margin * math.log1p(math.exp(-gap / margin)) / min(a.mass for a in agents)
+    return 2.0**-23 + (len(agents) - 1) * contact / float(min(design.mu_bar))
+
+
+def mpe2_shield(env, *, mu_bar: float = 1.0, R: float = 1.0, noise: float = 0.0,
+                speed_margin: float = 0.01, crosstalk: float = 0.0,
+                shielded=None) -> ShieldedParallelEnv:  # fmt: skip
+    """The shield on an MPE2 parallel env with continuous actions (e.g.
+    ``mpe2.simple_spread_v3.parallel_env(continuous_actions=True)``), its design solved from
+    the env's own constants: dt, damping, each agent's mass, accel (sensitivity, 5 when
+    unset), max_speed and size (r* = twice the largest), its explicit Euler order
+    (``docs/other_envs.md``).
+
+    The action ``[no-op, +x, −x, +y, −y]`` ∈ [0, 1]⁵ commands the acceleration
+    ``sensitivity/mass · (a₁ − a₂, a₃ − a₄)`` (a box); the objective is that, saturated to
+    the disc μ̄, and the filtered w is sent back as the action of the same form (float64,
+    within [0, 1] since ‖w‖ <= μ̄ <= sensitivity/mass).
+
+    :param mu_bar: μ̄ [m/s²] the shield commands (η = μ̄ dt/damping)
+    :param R: the law's detection radius [m] (MPE2's agents see every other agent)
+    :param noise: Δ [m] of the shield's measurements (:class:`ShieldedParallelEnv`)
+    :param speed_margin, crosstalk: as in :func:`shields.design`; the crosstalk share asked
+        for is at least 4 D (D = :func:`mpe2_reserve`), so the env's own disturbance fits in
+        it
+    :raises ValueError: continuous actions off, u_noise set, or μ̄ beyond the force limit
+    """
+    world = _mpe2_world(env)
+    agents = list(world.agents)
+    if not getattr(env.unwrapped, "continuous_actions", False):
+        raise ValueError("mpe2_shield needs continuous_actions=True (the law commands a "
+                         "continuous acceleration)")  # fmt: skip
+    if any(getattr(a, "u_noise", None) for a in agents):
+        raise ValueError("mpe2_shield: an agent has u_noise set; the proof assumes the "
+                         "commanded acceleration is applied as sent")  # fmt: skip
+    sens = np.array([5.0 if a.accel is None else float(a.accel) for a in agents])
+    mass = np.array([float(a.mass) for a in agents])
+    limit = float(np.min(sens / mass))
+    if mu_bar > limit:
+        raise ValueError(f"mu_bar = {mu_bar} exceeds the force limit accel/mass = {limit} "
+                         f"m/s^2 of an MPE2 agent")  # fmt: skip
+    speeds = [a.max_speed for a in agents if a.max_speed is not None]
+    integ = Integrator(dt=float(world.dt), damping=float(world.damping), order="explicit")
+    r_star = 2.0 * max(float(a.size) for a in agents)
+
+    def solve(share):
+        return peer_design(integ, n_agents=len(agents), mu_bar=mu_bar, r_star=r_star, R=R,
+                           delta=noise, max_speed=min(speeds) if speeds else None,
+                           speed_margin=speed_margin, crosstalk=share)  # fmt: skip
+
+    d = solve(crosstalk)
+    if 3.0 * mpe2_reserve(world, d) >= min(d.crosstalk_tolerance()):
+        d = solve(max(crosstalk, 4.0 * mpe2_reserve(world, d)))
+    scale = float(sens[0] / mass[0])
+    if not np.allclose(sens / mass, scale):
+        raise ValueError(f"mpe2_shield needs one accel/mass for every agent, got {sens / mass}")
+
+    def state(e):
+        w = _mpe2_world(e)
+        return (np.array([a.state.p_pos for a in w.agents], dtype=float),
+                np.array([a.state.p_vel for a in w.agents], dtype=float))  # fmt: skip
+
+    def to_accel(action):
+        a = np.asarray(action, dtype=float)
+        return scale * np.array([a[2] - a[1], a[4] - a[3]])  # MPE2: u = (a2 − a1, a4 − a3)
+
+    def to_action(w):
+        x, y = w / scale
+        return np.array(
+            [0.0, max(-x, 0.0), max(x, 0.0), max(-y, 0.0), max(y, 0.0)], dtype=np.float32
+        )  # fmt: skip  (the action space's dtype)
+
+    return ShieldedParallelEnv(env, design=d, state=state, to_accel=to_accel,
+                               to_action=to_action, r_star=r_star, noise=noise,
+                               shielded=shielded, reserve=mpe2_reserve(world, d))  # fmt: skip
+
+
+def mpe2_pursuit(env, agents) -> dict:
+    """A colliding objective for an MPE2 env (the stress test of ``tests/test_peers.py`` and
+    ``benchmarks/peer_shield.py``): every agent of ``agents`` drives at full force toward the
+    next one, as float32 actions ``[no-op, −x, +x, −y, +y]``."""
+    q = np.array([a.state.p_pos for a in _mpe2_world(env).agents])
+    out = {}
+    for i, a in enumerate(agents):
+        t = q[(i + 1) % len(q)] - q[i]
+        act = np.zeros(5, dtype=np.float32)
+        act[2], act[1], act[4], act[3] = max(t[0], 0), max(-t[0], 0), max(t[1], 0), max(-t[1], 0)
+        out[a] = np.clip(act * 5, 0, 1).astype(np.float32)
+    return out
