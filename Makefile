@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[train,dev,bench,torchrl,benchmarl,ray]"
+	# the distribution was named "colav" before colav-shield: drop that editable install of
+	# this checkout from a venv made by an older Makefile (it is not the index's "colav")
+	$(PY) -m pip show colav 2>/dev/null | grep -q "Editable project location: $(CURDIR)" && \
+		$(PY) -m pip uninstall --quiet -y colav || true
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -587,7 +587,7 @@ def _imageio_ffmpeg():
     except ImportError as exc:
         raise ImportError(
             "writing MP4 video needs imageio-ffmpeg, an optional extra: "
-            "pip install colav[train]  (or pip install imageio-ffmpeg; save_gif needs nothing)"
+            "pip install -e ".[train]" in the colav checkout (or pip install imageio-ffmpeg; save_gif needs nothing)"
         ) from exc
     return imageio_ffmpeg
 
@@ -605,7 +605,7 @@ def save_mp4(
     of an episode's frames is never held in memory whole. The video is written to a
     temporary file in the target directory and moved into place with ``os.replace``: a bad
     frame, a failing generator or an encoder error leaves either the old file or nothing,
-    and no temporary file. Needs ``imageio-ffmpeg`` (``pip install colav[train]``), which
+    and no temporary file. Needs ``imageio-ffmpeg`` (the ``train`` extra: ``pip install -e ".[train]"``), which
     ships its own ffmpeg binary.
 
     :param frames: iterable of uint8 (H, W, 3) arrays, all the same shape, H and W even
@@ -827,7 +827,7 @@ class HumanViewer:
         except ImportError as exc:
             raise ImportError(
                 "HumanViewer (render_mode='human') needs matplotlib, an optional extra: "
-                "pip install colav[train]  (or use render_mode='rgb_array')"
+                "pip install -e ".[train]" in the colav checkout (or use render_mode='rgb_array')"
             ) from exc
         return plt
 
