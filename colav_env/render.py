@@ -587,7 +587,8 @@ def _imageio_ffmpeg():
     except ImportError as exc:
         raise ImportError(
             "writing MP4 video needs imageio-ffmpeg, an optional extra: "
-            "pip install -e ".[train]" in the colav checkout (or pip install imageio-ffmpeg; save_gif needs nothing)"
+            "pip install -e '.[train]' in the colav checkout (or pip install imageio-ffmpeg; "
+            "save_gif needs nothing)"
         ) from exc
     return imageio_ffmpeg
 
@@ -605,8 +606,8 @@ def save_mp4(
     of an episode's frames is never held in memory whole. The video is written to a
     temporary file in the target directory and moved into place with ``os.replace``: a bad
     frame, a failing generator or an encoder error leaves either the old file or nothing,
-    and no temporary file. Needs ``imageio-ffmpeg`` (the ``train`` extra: ``pip install -e ".[train]"``), which
-    ships its own ffmpeg binary.
+    and no temporary file. Needs ``imageio-ffmpeg`` (the ``train`` extra:
+    ``pip install -e ".[train]"``), which ships its own ffmpeg binary.
 
     :param frames: iterable of uint8 (H, W, 3) arrays, all the same shape, H and W even
         (H.264 in yuv420p has half-resolution chroma; ``render_rgb``'s default 600 x 600 is).
@@ -827,7 +828,8 @@ class HumanViewer:
         except ImportError as exc:
             raise ImportError(
                 "HumanViewer (render_mode='human') needs matplotlib, an optional extra: "
-                "pip install -e ".[train]" in the colav checkout (or use render_mode='rgb_array')"
+                "pip install -e '.[train]' in the colav checkout (or use "
+                "render_mode='rgb_array')"
             ) from exc
         return plt
 

@@ -360,7 +360,7 @@ def test_human_viewer_shows_and_updates_frames(monkeypatch):
 
 def test_human_viewer_without_matplotlib_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
-    with pytest.raises(ImportError, match=r"pip install colav\[train\]"):
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[train\]'"):
         HumanViewer().show(solid_frames(1)[0])
 
 

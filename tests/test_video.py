@@ -109,7 +109,7 @@ def test_save_mp4_path_must_be_mp4(tmp_path):
 
 def test_save_mp4_without_imageio_ffmpeg_says_how_to_install(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
-    with pytest.raises(ImportError, match=r"pip install colav\[train\]"):
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[train\]'"):
         save_mp4([solid(0)], tmp_path / "v.mp4")
 
 
