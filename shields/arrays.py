@@ -174,6 +174,7 @@ def shield_filter(
     R=None,
     damping: bool = True,
     reserve: float = 0.0,
+    crosstalk=None,
 ) -> tuple[Any, dict[str, Any]]:
     """The applied controls of eq. (2) for every agent of a batch of scenes, and the law's
     infos.
@@ -204,6 +205,9 @@ def shield_filter(
         most D μ̄_i: the law's output is scaled by (1 − D), so command plus disturbance
         stay within μ̄_i, and the certificate allows the other neighbours a push of
         (ρ_i − 3D) μ̄_i (``docs/other_envs.md``)
+    :param crosstalk: ρ_i per agent for the certificate (default the design's
+        :meth:`~shields.Design.crosstalk_tolerance`, which is the hold's; an integrator with
+        substeps has its own, :func:`shields.peers.peer_crosstalk`)
     :return: ``(u, info)``: u (..., N, n) of the inputs' type, device and dtype; info a dict
         of :data:`FILTER_INFO` arrays (..., N) of that type
     :raises ValueError: wrong shapes, values that are not finite, ‖u^o_i‖ > μ̄_i, a design
@@ -238,7 +242,8 @@ def shield_filter(
     Rd = np.asarray(design.R, dtype=float) if R is None else _per_agent("R", R, N)
     check_law_parameters(mu_bar=mu_bar, r=design.r, h=h, R=Rd)
     flags = np.ones(N) if shielded is None else _per_agent("shielded", shielded, N)
-    rho = np.asarray(design.crosstalk_tolerance(), dtype=float)
+    rho = (np.asarray(design.crosstalk_tolerance(), dtype=float) if crosstalk is None
+           else _per_agent("crosstalk", crosstalk, N))  # fmt: skip
     if not (reserve == 0.0 or (reserve > 0.0 and np.all(3.0 * reserve < rho))):
         raise ValueError(
             f"reserve must be 0 or in (0, rho_i/3) with the design's crosstalk tolerance "

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -39,10 +39,16 @@ __all__ = [
     "peer_design",
     "segment_min_distance",
     "bound_semi_implicit",
+    "bound_substeps",
+    "certified_slack_substeps",
+    "substeps_tolerance",
+    "peer_crosstalk",
     "ShieldedParallelEnv",
     "mpe2_shield",
     "mpe2_reserve",
     "mpe2_pursuit",
+    "VmasShield",
+    "vmas_pursuit",
     "PEER_INFO",
 ]
 
@@ -61,11 +67,14 @@ class Integrator:
         peer; its policy step)
     :param damping: d ∈ [0, 1]: the velocity is multiplied by (1 − d) every step
     :param order: ``"semi-implicit"`` or ``"explicit"`` (module docstring)
+    :param substeps: S >= 1 (semi-implicit only): the damping applied once per step, then
+        S semi-implicit substeps of τ/S with the command held (VMAS's ``World.step``)
     """
 
     dt: float
     damping: float
     order: str
+    substeps: int = 1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -77,6 +86,15 @@ class Integrator:
             )
         if self.order not in ORDERS:
             raise ValueError(f"Integrator.order must be one of {ORDERS}, got {self.order!r}")
+        if (
+            isinstance(self.substeps, bool)
+            or not isinstance(self.substeps, int)
+            or (self.substeps < 1 or (self.substeps > 1 and self.order != "semi-implicit"))
+        ):
+            raise ValueError(
+                f"Integrator.substeps must be an int >= 1, and 1 unless order is "
+                f"'semi-implicit', got {self.substeps!r} with order {self.order!r}"
+            )
 
     @property
     def k(self) -> float:
@@ -125,7 +143,7 @@ def peer_design(
         raise ValueError(f"delta must be finite >= 0, got {delta!r}")
     stale = 2.0 * eta * integrator.dt if integrator.order == "explicit" else 0.0
     N = int(n_agents)
-    return design(
+    d = design(
         mu=(2.0 * mu_bar,) * N,
         eta=(eta,) * N,
         delta=(delta + stale,) * N,
@@ -136,6 +154,165 @@ def peer_design(
         speed_margin=speed_margin,
         crosstalk=crosstalk,
     )
+    if integrator.substeps == 1:
+        return d
+    return _raise_for_substeps(d, integrator, crosstalk)
+
+
+def bound_substeps(m, sigma, *, k: float, c: float, phi: float, dt: float, substeps: int,
+                   crosstalk: float = 0.0):  # fmt: skip
+    """G_i(m, σ) [s] of the damped step with S substeps (``docs/other_envs.md``, "Substeps"):
+    at a first contact t_N + σ, σ ∈ ((j−1)τ/S, jτ/S], ``a X + j (τ/S) g(cσ + φ)`` with
+    X = −a^m/k + τ Σ_{l=1}^{m} a^{l−1} g(c(σ + lτ) + φ), a = 1 − kτ. j is taken from σ
+    rounded up (a cell's closed end belongs to its substep: pass ``sigma`` inside it)."""
+    m = np.asarray(m)
+    sigma = np.asarray(sigma, dtype=float)
+    j = np.maximum(np.ceil(sigma * substeps / dt - 1e-12), 1.0)
+    return _bound_substeps_j(m, sigma, j, k=k, c=c, phi=phi, dt=dt, substeps=substeps,
+                             crosstalk=crosstalk)  # fmt: skip
+
+
+def _bound_substeps_j(m, sigma, j, *, k, c, phi, dt, substeps, crosstalk, half=False):
+    """:func:`bound_substeps` with the substep index j given (``half``: the push weight,
+    cos(ψ/2) for g, and no −a^m/k term)."""
+    a = 1.0 - k * dt
+
+    def g(psi):
+        if half:
+            return np.cos(0.5 * psi)
+        return np.cos(psi) - 2.0 * crosstalk * np.cos(0.5 * psi)
+
+    m = np.asarray(m)
+    total = np.zeros(np.broadcast(m, sigma).shape)
+    top = int(np.max(m)) if m.size else 0
+    for l in range(1, top + 1):
+        total = total + np.where(l <= m, a ** (l - 1) * g(c * (sigma + l * dt) + phi), 0.0)
+    head = 0.0 if half else -np.power(a, m) / k
+    return a * (head + dt * total) + j * (dt / substeps) * g(c * sigma + phi)
+
+
+#: cells per substep in the certified minimum over σ
+SUBSTEP_CELLS = 32
+
+
+def _cells(delta_t, *, k, c, phi, dt, substeps):
+    """Per cell [σ_a, σ_b] of every substep: m_g = ⌊(δ − σ_b)/τ⌋ (fewest window samples on
+    the cell), the bound and the push weight at both ends, and their curvature bounds."""
+    tau_s = dt / substeps
+    a = 1.0 - k * dt
+    rows = []
+    for j in range(1, substeps + 1):
+        edges = np.linspace((j - 1) * tau_s, j * tau_s, SUBSTEP_CELLS + 1)
+        for sa, sb in zip(edges[:-1], edges[1:], strict=True):
+            m_g = math.floor((delta_t - sb) / dt)
+            if m_g < 0:
+                return None  # a step with no full-avoidance sample: no bound
+            ends = np.array([sa, sb])
+            f = _bound_substeps_j(m_g, ends, j, k=k, c=c, phi=phi, dt=dt, substeps=substeps,
+                                  crosstalk=0.0)  # fmt: skip
+            p = _bound_substeps_j(m_g, ends, j, k=k, c=c, phi=phi, dt=dt, substeps=substeps,
+                                  crosstalk=0.0, half=True)  # fmt: skip
+            rows.append((f.min(), p.max(), (sb - sa) ** 2 / 8.0))
+    weight = a / k + dt  # Σ of the weights of g over the window, at most
+    return rows, c * c * weight, 0.25 * c * c * weight
+
+
+def certified_slack_substeps(delta_t: float, *, k: float, c: float, phi: float, dt: float,
+                             substeps: int, crosstalk: float = 0.0) -> float:  # fmt: skip
+    """A certified lower bound [s] on min over σ ∈ (0, τ] of G_i(m(σ), σ) at window δ
+    (:func:`bound_substeps`, m(σ) = ⌊(δ − σ)/τ⌋): per cell, the smaller end value of the
+    bound with the cell's fewest window samples (G is non-decreasing in m) minus its
+    curvature bound (c²(a/k + τ) for the cosines, a quarter of it for the push weight)
+    times Δσ²/8. −inf when some step has no window sample."""
+    cells = _cells(delta_t, k=k, c=c, phi=phi, dt=dt, substeps=substeps)
+    if cells is None:
+        return -math.inf
+    rows, L0, LP = cells
+    out = math.inf
+    for f, p, w in rows:
+        out = min(out, f - L0 * w - 2.0 * crosstalk * (p + LP * w))
+    return out
+
+
+def substeps_tolerance(delta_t: float, *, k: float, c: float, phi: float, dt: float,
+                       substeps: int, target: float = 0.0) -> float:  # fmt: skip
+    """The largest crosstalk share ρ ∈ [0, 1/2) whose certified bound
+    (:func:`certified_slack_substeps`) stays above ``target`` [s]; 0 when none."""
+    cells = _cells(delta_t, k=k, c=c, phi=phi, dt=dt, substeps=substeps)
+    if cells is None:
+        return 0.0
+    rows, L0, LP = cells
+    best = 0.5
+    for f, p, w in rows:
+        num = f - L0 * w - target
+        if num <= 0:
+            return 0.0
+        best = min(best, num / (2.0 * (p + LP * w)))
+    return float(np.nextafter(best, 0.0))
+
+
+def _agent_terms(d: Design, i: int):
+    c = d.eta_sum[i] / d.r_eps
+    return c, math.asin(d.delta[i] / d.r_eps), d.k[i]
+
+
+def peer_crosstalk(d: Design, integrator: Integrator) -> tuple[float, ...]:
+    """ρ_i per agent for the integrator: :meth:`Design.crosstalk_tolerance` for one
+    substep (the hold's bound covers it), :func:`substeps_tolerance` for several. Pass it to
+    :func:`shields.filter` as ``crosstalk``."""
+    if integrator.substeps == 1:
+        return tuple(d.crosstalk_tolerance())
+    out = []
+    for i in range(d.n_agents):
+        c, phi, k = _agent_terms(d, i)
+        out.append(substeps_tolerance(d.theta[i] / c, k=k, c=c, phi=phi, dt=integrator.dt,
+                                      substeps=integrator.substeps,
+                                      target=d.speed_margin / d.mu_bar[i]))  # fmt: skip
+    return tuple(out)
+
+
+def _raise_for_substeps(d: Design, integrator: Integrator, crosstalk: float) -> Design:
+    """The hold's design with each θ_i raised (bisection; the bound is non-decreasing in θ)
+    until the substeps' certified bound is above the margin at the crosstalk share asked
+    for; r̄_i and h_i follow (9)."""
+    from shields.conditions import InfeasibleDesignError
+
+    thetas, raised = [], False
+    for i in range(d.n_agents):
+        c, phi, k = _agent_terms(d, i)
+        target = d.speed_margin / d.mu_bar[i]
+
+        def ok(theta, c=c, phi=phi, k=k, target=target):
+            return certified_slack_substeps(
+                theta / c, k=k, c=c, phi=phi, dt=integrator.dt, substeps=integrator.substeps,
+                crosstalk=crosstalk) > target  # fmt: skip
+
+        lo, hi = d.theta[i], float(np.nextafter(d.theta_max[i], 0.0))
+        if not ok(hi):
+            raise InfeasibleDesignError(
+                f"no theta below theta_max = {d.theta_max[i]:.6g} satisfies the bound of "
+                f"{integrator.substeps} substeps (dt = {integrator.dt} s) for agent {i}"
+            )
+        if not ok(lo):
+            raised = True
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if not ok(mid) else (lo, mid)
+            lo = hi
+        thetas.append(lo)
+    if not raised:
+        return d
+    r_bar = tuple((t + 1.0) * d.r_eps for t in thetas)
+    h = tuple(rb + dl for rb, dl in zip(r_bar, d.delta, strict=True))
+    bad = [i for i in range(d.n_agents) if not h[i] < d.R[i]]
+    if bad:
+        raise InfeasibleDesignError(
+            f"with {integrator.substeps} substeps the conflict radii need h_i = "
+            f"{[h[i] for i in bad]} m >= R_i = {[d.R[i] for i in bad]} m for agents {bad}"
+        )
+    return replace(d, theta=tuple(thetas), r_bar=r_bar, h=h,
+                   objective=f"{d.objective}; theta raised for {integrator.substeps} "
+                   f"substeps")  # fmt: skip
 
 
 def bound_semi_implicit(m, s, *, k: float, c: float, phi: float, hold: float,
@@ -162,14 +339,16 @@ def bound_semi_implicit(m, s, *, k: float, c: float, phi: float, hold: float,
 
 def segment_min_distance(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     """The exact smallest distance over a step between agents that each move on a straight
-    segment from ``p0`` (N, n) to ``p1`` (N, n): (N, N), +inf on the diagonal."""
-    d0 = p0[:, None] - p0[None]
-    w = (p1[:, None] - p1[None]) - d0
+    segment from ``p0`` (..., N, n) to ``p1`` (..., N, n): (..., N, N), +inf on the
+    diagonal."""
+    d0 = p0[..., :, None, :] - p0[..., None, :, :]
+    w = (p1[..., :, None, :] - p1[..., None, :, :]) - d0
     ww = np.sum(w * w, -1)
-    t = np.where(ww > 0, np.clip(-np.sum(d0 * w, -1) / np.where(ww > 0, ww, 1.0), 0.0, 1.0), 0.0)
+    safe = np.where(ww > 0, ww, 1.0)
+    t = np.where(ww > 0, np.clip(-np.sum(d0 * w, -1) / safe, 0.0, 1.0), 0.0)
     out = np.linalg.norm(d0 + t[..., None] * w, axis=-1)
-    np.fill_diagonal(out, np.inf)
-    return out
+    N = p0.shape[-2]
+    return np.where(np.eye(N, dtype=bool), np.inf, out)
 
 
 class ShieldedParallelEnv(BaseParallelWrapper):
@@ -383,4 +562,201 @@ def mpe2_pursuit(env, agents) -> dict:
         act = np.zeros(5, dtype=np.float32)
         act[2], act[1], act[4], act[3] = max(t[0], 0), max(-t[0], 0), max(t[1], 0), max(-t[1], 0)
         out[a] = np.clip(act * 5, 0, 1).astype(np.float32)
+    return out
+
+
+# ------------------------------------------------------------------------------ VMAS
+class VmasShield:
+    """The shield on a VMAS environment (``vmas.make_env(..., continuous_actions=True)``,
+    holonomic agents), batched in torch on the env's device: every step it filters each
+    agent's action as the objective (``shields.filter`` on the tensors, float64), sends the
+    actions that command the filtered accelerations, and checks the distance over the step
+    exactly (the substeps' straight segments: with 2 substeps the midpoint is
+    q⁺ − (τ/2) v⁺). The design is solved from the env's own dt, substeps, drag, mass,
+    u_range, u_multiplier, max_speed and agent radii (:func:`peer_design`,
+    ``docs/other_envs.md``, "Substeps").
+
+    Use it as the env: ``reset(seed)``, ``reset_at(index)``, ``step(actions)`` (a list of
+    (B, 2) tensors in ``env.agents`` order) return what VMAS returns; each agent's info dict
+    gains (B,) tensors of :data:`PEER_INFO`. Starts closer than the design's largest h_i are
+    redrawn with ``reset_at`` (VMAS's own random state).
+
+    :param mu_bar: μ̄ [m/s²] (default the force limit u_range · u_multiplier / mass)
+    :param R: the law's detection radius [m]
+    :param noise: Δ [m]: the shield measures positions with an error uniform in that ball,
+        from its own torch Generator (seeded by ``reset``)
+    :raises ValueError: what the model cannot cover: discrete actions, bounds
+        (``enforce_bounds``), friction, gravity, action noise, a binding speed clamp, more
+        than 2 substeps, agents of different limits
+    """
+
+    def __init__(self, env, *, mu_bar: float | None = None, R: float = 1.0,
+                 noise: float = 0.0, speed_margin: float = 0.01, crosstalk: float = 0.0,
+                 shielded=None, max_redraws: int = 1000):  # fmt: skip
+        import torch
+
+        self.env, self.torch = env, torch
+        world = env.world
+        agents = list(world.agents)
+        problems = []
+        if not env.continuous_actions:
+            problems.append("continuous_actions=False")
+        if world._x_semidim is not None or world._y_semidim is not None:
+            problems.append(f"world bounds (x_semidim={world._x_semidim}, "
+                            f"y_semidim={world._y_semidim}) clamp positions")  # fmt: skip
+        if world._linear_friction or any(a.linear_friction for a in agents):
+            problems.append("linear friction")
+        if bool((world._gravity != 0).any()):
+            problems.append(f"gravity {world._gravity.tolist()}")
+        if world._substeps > 2:
+            problems.append(f"substeps = {world._substeps} (the exact check needs <= 2)")
+        for a in agents:
+            if type(a.dynamics).__name__ != "Holonomic":
+                problems.append(f"{a.name}: dynamics {type(a.dynamics).__name__}")
+            if a.u_noise and float(np.max(a.u_noise)) > 0:
+                problems.append(f"{a.name}: u_noise {a.u_noise}")
+            if a.drag is not None and a.drag != world._drag:
+                problems.append(f"{a.name}: its own drag {a.drag}")
+            if a.max_f is not None or a.f_range is not None or a.v_range is not None:
+                problems.append(f"{a.name}: max_f/f_range/v_range set")
+        if problems:
+            raise ValueError("VmasShield cannot cover this env: " + "; ".join(problems))
+        limits = {float(np.min(np.asarray(a.u_range) * np.asarray(a.u_multiplier))) / a.mass
+                  for a in agents}  # fmt: skip
+        if len(limits) != 1:
+            raise ValueError(f"VmasShield needs one force limit per mass, got {sorted(limits)}")
+        limit = limits.pop()
+        mu_bar = limit if mu_bar is None else float(mu_bar)
+        if mu_bar > limit:
+            raise ValueError(f"mu_bar = {mu_bar} exceeds the force limit u_range * u_multiplier"
+                             f" / mass = {limit} m/s^2")  # fmt: skip
+        self.integrator = Integrator(
+            dt=float(world._dt),
+            damping=float(world._drag),
+            order="semi-implicit",
+            substeps=int(world._substeps),
+        )
+        speeds = [a.max_speed for a in agents if a.max_speed is not None]
+        radius = max(float(a.shape.radius) for a in agents)
+        self.r_star = 2.0 * radius
+        self.noise = float(noise)
+        self.design = peer_design(self.integrator, n_agents=len(agents), mu_bar=mu_bar,
+                                  r_star=self.r_star, R=R, delta=noise,
+                                  max_speed=min(speeds) if speeds else None,
+                                  speed_margin=speed_margin, crosstalk=crosstalk)  # fmt: skip
+        gap = self.design.r_eps - self.r_star
+        m_c = float(world._contact_margin)
+        contact = float(world._collision_force) * m_c * math.log1p(math.exp(-gap / m_c))
+        self.reserve = 2.0**-23 + (len(agents) - 1) * contact / min(a.mass for a in agents) / mu_bar
+        self.crosstalk = peer_crosstalk(self.design, self.integrator)
+        if not all(3.0 * self.reserve < r for r in self.crosstalk):
+            raise ValueError(
+                f"the env's disturbance share {self.reserve:.3g} needs a crosstalk tolerance "
+                f"above {3 * self.reserve:.3g}, the design has {self.crosstalk}: ask for "
+                f"crosstalk >= {4 * self.reserve:.3g}"
+            )
+        self.scale = [float(np.asarray(a.u_multiplier).reshape(-1)[0]) / a.mass for a in agents]
+        self.u_range = [float(np.min(a.u_range)) for a in agents]
+        self.shielded = shielded
+        self.max_redraws = int(max_redraws)
+        self._gen = torch.Generator(device=env.device)
+
+    # -- state
+    def _state(self):
+        t = self.torch
+        q = t.stack([a.state.pos for a in self.env.world.agents], dim=1).to(t.float64)
+        v = t.stack([a.state.vel for a in self.env.world.agents], dim=1).to(t.float64)
+        return q, v
+
+    def _clear(self, q):
+        d = q[:, :, None] - q[:, None]
+        dist = self.torch.linalg.vector_norm(d, dim=-1)
+        N = q.shape[1]
+        dist = dist + self.torch.eye(N, dtype=dist.dtype, device=dist.device) * 1e9
+        return dist.amin(dim=(1, 2)) > max(self.design.h)
+
+    def _redraw(self, indices):
+        for b in indices:
+            for _ in range(self.max_redraws):
+                if bool(self._clear(self._state()[0][b : b + 1])[0]):
+                    break
+                self.env.reset_at(b)
+            else:
+                raise RuntimeError(
+                    f"no start with every pair farther apart than {max(self.design.h)} m in "
+                    f"{self.max_redraws} draws for scene {b}"
+                )
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self._gen.manual_seed(int(seed))
+        self.env.reset(seed=seed)
+        self._redraw(range(self.env.num_envs))
+        return self.env.get_from_scenario(get_observations=True, get_rewards=False,
+                                          get_infos=False, get_dones=False)[0]  # fmt: skip
+
+    def reset_at(self, index: int):
+        self.env.reset_at(index)
+        self._redraw([index])
+        obs = self.env.get_from_scenario(get_observations=True, get_rewards=False,
+                                         get_infos=False, get_dones=False)[0]  # fmt: skip
+        return [o[index] for o in obs]
+
+    # -- step
+    def _measure(self, q):
+        if self.noise == 0:
+            return q
+        t = self.torch
+        B, N, n = q.shape
+        d = t.randn((B, N, N, n), generator=self._gen, dtype=q.dtype, device=q.device)
+        d = d / t.linalg.vector_norm(d, dim=-1, keepdim=True)
+        rad = t.rand((B, N, N, 1), generator=self._gen, dtype=q.dtype, device=q.device)
+        return q[:, None] + d * self.noise * rad ** (1.0 / n)
+
+    def step(self, actions):
+        t = self.torch
+        if isinstance(actions, dict):
+            actions = [actions[a.name] for a in self.env.agents]
+        q0, v0 = self._state()
+        scale = t.as_tensor(self.scale, dtype=t.float64, device=q0.device)[:, None]
+        u_o = t.stack([t.as_tensor(a, device=q0.device) for a in actions], 1).to(t.float64)
+        u_o = u_o * scale  # the acceleration each action asks for
+        mu = t.as_tensor(self.design.mu_bar, dtype=t.float64, device=q0.device)[:, None]
+        norm = t.linalg.vector_norm(u_o, dim=-1, keepdim=True)
+        u_o = u_o * t.where(norm > mu, mu / t.where(norm > 0, norm, 1.0), 1.0)
+        w, info = shield_filter(q0, v0, self._measure(q0), u_o, self.design, damping=False,
+                                shielded=self.shielded, reserve=self.reserve,
+                                crosstalk=self.crosstalk)  # fmt: skip
+        sent = [(w[:, i] / self.scale[i]).clamp(-self.u_range[i], self.u_range[i]).to(t.float32)
+                for i in range(w.shape[1])]  # fmt: skip
+        obs, rews, dones, infos = self.env.step(sent)
+        q1, v1 = self._state()
+        points = [q0, q1]
+        if self.integrator.substeps == 2:
+            points = [q0, q1 - 0.5 * self.integrator.dt * v1, q1]
+        low = None
+        for p0, p1 in zip(points[:-1], points[1:], strict=True):
+            gap = segment_min_distance(p0.cpu().numpy(), p1.cpu().numpy())
+            low = gap.min(-1) if low is None else np.minimum(low, gap.min(-1))
+        low_t = t.as_tensor(low, device=q0.device)
+        for i, extra in enumerate(infos):
+            for k in FILTER_INFO:
+                extra[k] = info[k][:, i]
+            extra["min_distance"] = low_t[:, i]
+            extra["collision"] = (low_t[:, i] <= self.r_star).to(t.float64)
+        return obs, rews, dones, infos
+
+
+def vmas_pursuit(env) -> list:
+    """A colliding objective for a VMAS env (the stress test of ``tests/test_peers.py`` and
+    ``benchmarks/peer_shield.py``): every agent drives at full force toward the next one,
+    a list of (B, 2) actions in ``env.agents`` order."""
+    import torch
+
+    q = torch.stack([a.state.pos for a in env.world.agents], 1)
+    out = []
+    for i, agent in enumerate(env.world.agents):
+        d = q[:, (i + 1) % q.shape[1]] - q[:, i]
+        u = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True).clamp_min(1e-12)
+        out.append(u * float(np.min(agent.u_range)))
     return out

@@ -146,3 +146,114 @@ def test_mpe2_shield_refuses_what_it_cannot_shield():
         sh = mpe2_shield(env)
         ShieldedParallelEnv(env, design=sh.design, state=None, to_accel=None, to_action=None,
                             r_star=0.3, noise=1.0)  # fmt: skip
+
+
+def test_substeps_bound_is_the_worst_case_of_the_damped_substep_update():
+    """VMAS's step: the damping once, then S semi-implicit substeps with the command held.
+    From −η toward the partner and every window push at its largest angle, the velocity of
+    the substep containing the first contact is μ̄ G(m, σ) along e."""
+    from shields.peers import bound_substeps
+
+    dt, d, mu, S = 0.1, 0.25, 1.0, 2
+    k = d / dt
+    c, phi = 2.0, 0.1
+    for m in range(0, 6):
+        for sigma in (0.02, 0.05, 0.07, 0.1):
+            j = math.ceil(sigma * S / dt - 1e-12)
+            v = -mu / k * np.array([1.0, 0.0])
+            for age in [sigma + l * dt for l in range(m, 0, -1)]:  # whole steps, oldest first
+                w = mu * np.array([math.cos(c * age + phi), math.sin(c * age + phi)])
+                v = (1 - d) * v
+                for _ in range(S):
+                    v = v + (dt / S) * w
+            w = mu * np.array([math.cos(c * sigma + phi), math.sin(c * sigma + phi)])
+            v = (1 - d) * v
+            for _ in range(j):  # the current step up to its j-th substep
+                v = v + (dt / S) * w
+            want = bound_substeps(m, sigma, k=k, c=c, phi=phi, dt=dt, substeps=S)
+            assert v[0] / mu == pytest.approx(float(want), rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.05])
+def test_substeps_certified_slack_is_below_the_dense_minimum_and_tight(rho):
+    from shields.peers import bound_substeps, certified_slack_substeps
+
+    dt, k, c, phi, S = 0.1, 2.5, 3.0, 0.2, 2
+    for delta_t in (0.1, 0.17, 0.25, 0.4):
+        sigma = np.linspace(1e-9, dt, 20001)
+        m = np.floor((delta_t - sigma) / dt)
+        dense = bound_substeps(m, sigma, k=k, c=c, phi=phi, dt=dt, substeps=S, crosstalk=rho)
+        cert = certified_slack_substeps(delta_t, k=k, c=c, phi=phi, dt=dt, substeps=S,
+                                        crosstalk=rho)  # fmt: skip
+        assert cert <= dense.min() + 1e-12
+        assert dense.min() - cert < 1e-3 * dt  # tight to the curvature term
+    assert certified_slack_substeps(0.05, k=k, c=c, phi=phi, dt=dt, substeps=S) == -math.inf
+
+
+def test_substeps_design_keeps_its_bound_and_tolerance():
+    from shields.peers import certified_slack_substeps, peer_crosstalk
+
+    integ = Integrator(0.1, 0.25, "semi-implicit", substeps=2)
+    d = peer_design(integ, n_agents=4, mu_bar=1.0, r_star=0.2, R=1.0, speed_margin=0.01)
+    rho = peer_crosstalk(d, integ)
+    for i in range(4):
+        c = d.eta_sum[i] / d.r_eps
+        phi = math.asin(d.delta[i] / d.r_eps)
+        args = dict(k=d.k[i], c=c, phi=phi, dt=0.1, substeps=2)
+        target = d.speed_margin / d.mu_bar[i]
+        assert certified_slack_substeps(d.theta[i] / c, **args) > target
+        assert rho[i] > 0
+        assert certified_slack_substeps(d.theta[i] / c, crosstalk=rho[i], **args) > target
+        too_much = np.nextafter(rho[i], 1.0) * (1 + 1e-6)
+        assert certified_slack_substeps(d.theta[i] / c, crosstalk=too_much, **args) <= target
+    with pytest.raises(ValueError, match="substeps must be an int >= 1"):
+        Integrator(0.1, 0.25, "explicit", substeps=2)
+
+
+def _vmas_run(shielded: bool, noise: float = 0.0, B: int = 16, steps: int = 40):
+    torch = pytest.importorskip("torch")
+    vmas = pytest.importorskip("vmas")
+    from shields.peers import VmasShield, vmas_pursuit
+
+    env = vmas.make_env("navigation", num_envs=B, device="cpu", continuous_actions=True,
+                        seed=0, n_agents=4)  # fmt: skip
+    sh = VmasShield(env, noise=noise)
+    sh.reset(seed=0)
+    low, trace = np.inf, []
+    for _ in range(steps):
+        q0 = torch.stack([a.state.pos for a in env.world.agents], 1).double().numpy()
+        if shielded:
+            _, _, _, infos = sh.step(vmas_pursuit(env))
+            low = min(low, float(torch.stack([i["min_distance"] for i in infos]).min()))
+            assert not any(bool(i["sensing_bound_exceeded"].any()) for i in infos)
+        else:
+            env.step(vmas_pursuit(env))
+        q1 = torch.stack([a.state.pos for a in env.world.agents], 1).double().numpy()
+        ends = segment_min_distance(q0, q1).min()
+        low = min(low, ends) if not shielded else low
+        assert not shielded or low <= ends + 1e-9  # the exact check sees at least the ends
+        trace.append(q1)
+    return sh, low, np.array(trace)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03])
+def test_vmas_navigation_behind_the_shield_never_comes_within_r_eps(noise):
+    sh, low, trace = _vmas_run(True, noise)
+    assert low > sh.design.r_eps, (low, sh.design.r_eps)
+    _, low_free, _ = _vmas_run(False)
+    assert low_free <= sh.r_star  # the same starts and objective collide without it
+    _, _, again = _vmas_run(True, noise)
+    np.testing.assert_array_equal(trace, again)  # same seeds, same trajectory
+
+
+def test_vmas_shield_refuses_what_the_model_does_not_cover():
+    vmas = pytest.importorskip("vmas")
+    from shields.peers import VmasShield
+
+    bounded = vmas.make_env("navigation", num_envs=2, device="cpu", continuous_actions=True,
+                            seed=0, enforce_bounds=True)  # fmt: skip
+    with pytest.raises(ValueError, match="world bounds"):
+        VmasShield(bounded)
+    env = vmas.make_env("navigation", num_envs=2, device="cpu", continuous_actions=True, seed=0)
+    with pytest.raises(ValueError, match="exceeds the force limit"):
+        VmasShield(env, mu_bar=2.0)
