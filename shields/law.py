@@ -42,7 +42,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from colav_env._jit import jit
-from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, REDUCE_MIN, control_function
+from colav_env.controller import (
+    REDUCE_MAX,
+    REDUCE_MEAN,
+    REDUCE_MIN,
+    control_function,
+    param_columns,
+)
 from colav_env.dynamics import action_to_objective  # noqa: F401  (re-exported: one map)
 
 __all__ = [
@@ -59,6 +65,7 @@ __all__ = [
     "law_rows",
     "CONTROLLER_INFO",
     "CONTROLLER_REDUCE",
+    "PARAM_NAMES",
     "P_SHIELDED",
     "P_MU_BAR",
     "P_R",
@@ -369,9 +376,20 @@ def _crosstalk(x, b, m, n, mu_bar, u, i):
     return math.sqrt(acc)
 
 
-#: columns of an agent's parameter row (:func:`avoidance_controller`'s ``par``); P_RHO is
-#: the crosstalk share ρ_i the design tolerates (``docs/n_agents.md``)
-P_SHIELDED, P_MU_BAR, P_R, P_H, P_RDET, P_KA, P_K, P_RHO = range(8)
+#: the names of an agent's parameters, in the column order of :func:`avoidance_controller`'s
+#: ``par``: shielded (1.0 or 0.0), μ̄_i, r, h_i, R_i, K^a_i, k_i and ρ_i, the crosstalk share
+#: the design tolerates (``docs/n_agents.md``)
+PARAM_NAMES = ("shielded", "mu_bar", "r", "h", "R", "k_a", "k", "rho")
+_COLUMN = param_columns(PARAM_NAMES)
+#: the columns the compiled law reads (numba compiles them in as constants)
+P_SHIELDED = _COLUMN["shielded"]
+P_MU_BAR = _COLUMN["mu_bar"]
+P_R = _COLUMN["r"]
+P_H = _COLUMN["h"]
+P_RDET = _COLUMN["R"]
+P_KA = _COLUMN["k_a"]
+P_K = _COLUMN["k"]
+P_RHO = _COLUMN["rho"]
 #: the infos the law reports, and how each is reduced over a step's substeps: the fraction
 #: of substeps with u^a ≠ 0, the largest ‖u^a‖/μ̄_i, whether a perceived distance was inside
 #: h_i at any substep, whether the N-agent certificate held at every substep (the other

@@ -19,14 +19,7 @@ from shields.conditions import Design, InfeasibleDesignError, design
 from shields.law import (
     CONTROLLER_INFO,
     CONTROLLER_REDUCE,
-    P_H,
-    P_K,
-    P_KA,
-    P_MU_BAR,
-    P_R,
-    P_RDET,
-    P_RHO,
-    P_SHIELDED,
+    PARAM_NAMES,
     avoidance_controller,
     check_law_parameters,
     k_a,
@@ -80,19 +73,21 @@ def shield_controller(config: EnvConfig, design: Design, shielded: Sequence[bool
     R = np.array([a.R for a in agents])
     h = np.array(design.h, dtype=float)
     check_law_parameters(mu_bar=mu_bar, r=design.r, h=h, R=R)
-    par = np.zeros((len(agents), 8))
-    par[:, P_SHIELDED] = np.asarray(shielded, dtype=float)
-    par[:, P_MU_BAR] = mu_bar
-    par[:, P_R] = design.r
-    par[:, P_H] = h
-    par[:, P_RDET] = R
-    par[:, P_KA] = k_a(mu_bar, design.r, h, R)
-    par[:, P_K] = [a.k for a in agents]
-    # the crosstalk share the design tolerates in the system we simulate (its hold)
-    par[:, P_RHO] = design.crosstalk_tolerance(config.hold)
+    params = {
+        "shielded": np.asarray(shielded, dtype=float),
+        "mu_bar": mu_bar,
+        "r": design.r,
+        "h": h,
+        "R": R,
+        "k_a": k_a(mu_bar, design.r, h, R),
+        "k": [a.k for a in agents],
+        # the crosstalk share the design tolerates in the system we simulate (its hold)
+        "rho": design.crosstalk_tolerance(config.hold),
+    }
     return Controller(
         avoidance_controller,
-        par,
+        params,
+        param_names=PARAM_NAMES,
         info_keys=CONTROLLER_INFO,
         reduce=CONTROLLER_REDUCE,
         cost_radius=float(design.r),
