@@ -62,6 +62,8 @@ from colav_env.controller import (
     REDUCE_MEAN,
     Controller,
     control_function,
+    memory_layout,
+    param_columns,
 )
 from colav_env.topology import AGENT
 from shields.crowd import TABLE_DIGEST, table_arrays
@@ -79,6 +81,8 @@ __all__ = [
     "cbf_controller",
     "CBFShield",
     "memory_size",
+    "memory_blocks",
+    "PARAM_NAMES",
     "barrier",
     "cbf_control",
     "cbf_privileged_control",
@@ -105,22 +109,54 @@ DEFAULT_D_MARGIN = {"cbf": 1.0, "cbf_privileged": 1.0, "cbf_robust": 0.25}
 #: the velocity filter's time constant [s] of the estimating variants
 DEFAULT_VELOCITY_TAU = {"cbf": 0.05, "cbf_robust": 0.0}
 
-# columns of an agent's parameter row
-(P_SHIELDED, P_MU_BAR, P_ALPHA, P_K, P_ETA, P_DS, P_GAMMA, P_DELTA, P_VMARGIN, P_HOLD,
- P_THETA) = range(11)  # fmt: skip
-N_PAR = 11
+#: the names of an agent's parameters, in the column order of the filter's ``par``: shielded
+#: (1.0 or 0.0), μ̄_i, α_i, k_i, η_i, D_s, γ, Δ_i (0 but for cbf_robust), the velocity margin,
+#: the hold h and θ = exp(−h/τ) of the velocity filter (0 without one)
+PARAM_NAMES = ("shielded", "mu_bar", "alpha", "k", "eta", "D_s", "gamma", "delta",
+               "velocity_margin", "hold", "theta")  # fmt: skip
+_COLUMN = param_columns(PARAM_NAMES)
+#: the columns the compiled filter reads (numba compiles them in as constants)
+P_SHIELDED = _COLUMN["shielded"]
+P_MU_BAR = _COLUMN["mu_bar"]
+P_ALPHA = _COLUMN["alpha"]
+P_K = _COLUMN["k"]
+P_ETA = _COLUMN["eta"]
+P_DS = _COLUMN["D_s"]
+P_GAMMA = _COLUMN["gamma"]
+P_DELTA = _COLUMN["delta"]
+P_VMARGIN = _COLUMN["velocity_margin"]
+P_HOLD = _COLUMN["hold"]
+P_THETA = _COLUMN["theta"]
+N_PAR = len(PARAM_NAMES)
 C = len(CBF_INFO)
-# the memory after the C infos: own [started, q̇_i at the last substep (n)], per other agent
-# [tracking, x̂ (n), v̂_j (n)] (the table's first N − 1 slots, colav_env.topology; an obstacle
-# needs no velocity filter), then the QP's buffer (shields.qp.work_size(M, n), a row per slot)
+#: where the memory starts in an agent's ``sv`` row: after the C infos. The filter computes
+#: the offsets of :func:`memory_blocks` from the shapes it gets: ``started`` at _OWN,
+#: ``velocity`` at _OWN + 1, ``tracks`` at _OWN + 1 + n, ``qp`` at _OWN + 1 + n + (N − 1)(2n + 1)
 _OWN = C
+
+
+def memory_blocks(n_agents: int, n: int, n_obstacles: int = 0) -> tuple[tuple[str, int], ...]:
+    """The filter's memory for N agents and K static obstacles in n dimensions, as named
+    blocks (:func:`colav_env.controller.memory_layout`): ``started`` (1: set at the first
+    substep since the reset), ``velocity`` (n: q̇_i at the last substep), ``tracks`` (per other
+    agent, the table's first N − 1 slots (:mod:`colav_env.topology`): tracking, x̂ (n), v̂_j
+    (n); an obstacle needs no velocity filter), ``qp`` (the QP's buffer,
+    :func:`shields.qp.work_size` of max(N − 1, 1) + K slots) and ``spare`` (the 2n + 1 a lone
+    agent's buffer is sized past its empty table; 0 for N ≥ 2)."""
+    A = max(n_agents - 1, 1)
+    return (
+        ("started", 1),
+        ("velocity", n),
+        ("tracks", (n_agents - 1) * (2 * n + 1)),
+        ("qp", work_size(A + n_obstacles, n)),
+        ("spare", (A - (n_agents - 1)) * (2 * n + 1)),
+    )
 
 
 def memory_size(n_agents: int, n: int, n_obstacles: int = 0) -> int:
     """Q, the numbers of memory per agent the filter keeps for N agents and K static
-    obstacles in n dimensions."""
-    A = max(n_agents - 1, 1)
-    return 1 + n + A * (2 * n + 1) + work_size(A + n_obstacles, n)
+    obstacles in n dimensions: the total of :func:`memory_blocks`."""
+    return sum(size for _, size in memory_layout(memory_blocks(n_agents, n, n_obstacles)).values())
 
 
 # ------------------------------------------------------------------ the compiled filter
@@ -513,18 +549,19 @@ def cbf_controller(
         raise ValueError(f"velocity_margin = {vmargin} applies to cbf_robust only, not {variant!r}")
     flags = shielded_flags(config, shielded)
     hold = config.hold
-    par = np.zeros((N, N_PAR))
-    par[:, P_SHIELDED] = np.asarray(flags, dtype=float)
-    par[:, P_MU_BAR] = mu_bar
-    par[:, P_ALPHA] = alpha_v
-    par[:, P_K] = [a.k for a in agents]
-    par[:, P_ETA] = [a.eta for a in agents]
-    par[:, P_DS] = D_s
-    par[:, P_GAMMA] = gamma
-    par[:, P_DELTA] = delta
-    par[:, P_VMARGIN] = vmargin
-    par[:, P_HOLD] = hold
-    par[:, P_THETA] = math.exp(-hold / tau) if tau > 0 else 0.0
+    values = {
+        "shielded": np.asarray(flags, dtype=float),
+        "mu_bar": mu_bar,
+        "alpha": alpha_v,
+        "k": [a.k for a in agents],
+        "eta": [a.eta for a in agents],
+        "D_s": D_s,
+        "gamma": gamma,
+        "delta": delta,
+        "velocity_margin": vmargin,
+        "hold": hold,
+        "theta": math.exp(-hold / tau) if tau > 0 else 0.0,
+    }
     params = CBFParams(
         variant=variant,
         gamma=gamma,
@@ -537,12 +574,13 @@ def cbf_controller(
     )
     return Controller(
         _CONTROLS[variant],
-        par,
+        values,
+        param_names=PARAM_NAMES,
         info_keys=CBF_INFO,
         reduce=CBF_REDUCE,
         start_clearance=float(max(D_eff)),
         regions=(D_s, tuple(float(x) for x in D_eff)),
-        memory=memory_size(N, n, len(config.all_obstacles)),
+        memory=memory_blocks(N, n, len(config.all_obstacles)),
         name=f"CBF-QP ({variant})",
         owner=params,
     )
