@@ -65,7 +65,14 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from colav_env._jit import renamed
 from colav_env.config import EnvConfig
-from colav_env.controller import REDUCE_MAX, REDUCE_MEAN, REDUCE_MIN, Controller, control_function
+from colav_env.controller import (
+    REDUCE_MAX,
+    REDUCE_MEAN,
+    REDUCE_MIN,
+    Controller,
+    control_function,
+    param_columns,
+)
 from colav_env.topology import AGENT, topology
 from shields.conditions import InfeasibleDesignError
 from shields.shield import _config_of, shielded_flags, unshielded_base
@@ -81,6 +88,8 @@ __all__ = [
     "brake_input",
     "CROWD_INFO",
     "CROWD_SLACK",
+    "PARAM_NAMES",
+    "memory_blocks",
 ]
 
 #: numerical slack [m] added to every radius the rule checks: it covers the rounding of the
@@ -96,13 +105,38 @@ CROWD_SLACK = 1e-9
 CROWD_INFO = ("shield_active", "braking", "intervention", "in_conflict", "certified")
 CROWD_REDUCE = (REDUCE_MEAN, REDUCE_MEAN, REDUCE_MAX, REDUCE_MAX, REDUCE_MIN)
 
-# columns of an agent's parameter row
-P_SHIELDED, P_MU_BAR, P_K, P_HOLD, P_RG, P_DELTA, P_SWEEP, P_STEP, P_NROT, P_BIAS, P_BIAS_RANGE = (
-    range(11)
-)
-N_PAR = 11
-#: where the receding direction starts in an agent's ``sv`` row (after the infos)
+#: the names of an agent's parameters, in the column order of the rule's ``par``: shielded
+#: (1.0 or 0.0), μ̄_i, k_i, the hold h, r_g, Δ_i, the sweep, the rotation step, the number of
+#: rotations, the bias and its range (:class:`CrowdDesign`)
+PARAM_NAMES = ("shielded", "mu_bar", "k", "hold", "r_g", "delta", "sweep", "rotation_step",
+               "rotations", "bias", "bias_range")  # fmt: skip
+_COLUMN = param_columns(PARAM_NAMES)
+#: the columns the compiled rule reads (numba compiles them in as constants)
+P_SHIELDED = _COLUMN["shielded"]
+P_MU_BAR = _COLUMN["mu_bar"]
+P_K = _COLUMN["k"]
+P_HOLD = _COLUMN["hold"]
+P_RG = _COLUMN["r_g"]
+P_DELTA = _COLUMN["delta"]
+P_SWEEP = _COLUMN["sweep"]
+P_STEP = _COLUMN["rotation_step"]
+P_NROT = _COLUMN["rotations"]
+P_BIAS = _COLUMN["bias"]
+P_BIAS_RANGE = _COLUMN["bias_range"]
+N_PAR = len(PARAM_NAMES)
+#: where the memory starts in an agent's ``sv`` row (after the infos): the rule reads the
+#: blocks of :func:`memory_blocks` at _BASE (``away``) and _BASE + n (``objective``)
 _BASE = len(CROWD_INFO)
+
+
+def memory_blocks(n: int) -> tuple[tuple[str, int], ...]:
+    """The rule's memory in n dimensions, as named blocks
+    (:func:`colav_env.controller.memory_layout`): ``away`` (n: the receding direction, away
+    from the near neighbours) and ``objective`` (n: the biased objective the candidates start
+    from)."""
+    return (("away", n), ("objective", n))
+
+
 #: the neighbour table a control function reads when it is called without one (the first
 #: interface, ``control(b, i, x, det, uo, v, par, u, sv)``: no obstacles) is
 #: :func:`colav_env.topology.topology` of this many agents, whose first N rows and N − 1
@@ -788,28 +822,29 @@ def crowd_controller(
         if strict:
             raise InfeasibleDesignError(p + " (strict=False to run anyway)")
         warnings.warn(f"the crowd rule's guarantee does not apply: {p}", stacklevel=3)
-    N = config.n_agents
-    par = np.zeros((N, N_PAR))
-    par[:, P_SHIELDED] = np.asarray(flags, dtype=float)
-    par[:, P_MU_BAR] = d.mu_bar
-    par[:, P_K] = d.k
-    par[:, P_HOLD] = d.hold
-    par[:, P_RG] = d.r_g
-    par[:, P_DELTA] = d.delta
-    par[:, P_SWEEP] = d.sweep
-    par[:, P_STEP] = d.rotation_step
-    par[:, P_NROT] = d.rotations
-    par[:, P_BIAS] = d.bias
-    par[:, P_BIAS_RANGE] = d.bias_range
+    values = {
+        "shielded": np.asarray(flags, dtype=float),
+        "mu_bar": d.mu_bar,
+        "k": d.k,
+        "hold": d.hold,
+        "r_g": d.r_g,
+        "delta": d.delta,
+        "sweep": d.sweep,
+        "rotation_step": d.rotation_step,
+        "rotations": d.rotations,
+        "bias": d.bias,
+        "bias_range": d.bias_range,
+    }
     return Controller(
         crowd_control,
-        par,
+        values,
+        param_names=PARAM_NAMES,
         info_keys=CROWD_INFO,
         reduce=CROWD_REDUCE,
         cost_radius=d.r_g,
         start_clearance=d.start_clearance,
         regions=(d.r_g, tuple(float(x) for x in d.clear_radius.max(axis=1))),
-        memory=2 * config.n_dof,
+        memory=memory_blocks(config.n_dof),
         name="crowd rule (braking-tube gatekeeper)",
         owner=d,
     )
