@@ -549,7 +549,7 @@ def cbf_controller(
         raise ValueError(f"velocity_margin = {vmargin} applies to cbf_robust only, not {variant!r}")
     flags = shielded_flags(config, shielded)
     hold = config.hold
-    values = {
+    named = {
         "shielded": np.asarray(flags, dtype=float),
         "mu_bar": mu_bar,
         "alpha": alpha_v,
@@ -574,7 +574,7 @@ def cbf_controller(
     )
     return Controller(
         _CONTROLS[variant],
-        values,
+        named,
         param_names=PARAM_NAMES,
         info_keys=CBF_INFO,
         reduce=CBF_REDUCE,
