@@ -210,3 +210,31 @@ def test_benchmarl_task_without_its_extra_names_the_extra():
                           timeout=300)  # fmt: skip
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert "needs the 'benchmarl' extra" in done.stderr and '".[benchmarl]"' in done.stderr
+
+
+@pytest.mark.parametrize(
+    "name, dest",
+    [
+        ("ppo", "progress_bar"),
+        ("evaluate", "progress"),
+        ("certify", "progress"),
+        ("n_agents", "progress"),
+    ],  # fmt: skip
+)
+def test_every_cli_takes_both_spellings_of_the_progress_flag(name, dest):
+    args = importlib.import_module(f"train.{name}").Args
+    parser = dataclass_parser(args, prog=f"python -m train.{name}", description="")
+    for argv, want in ((["--progress"], True), (["--no-progress"], False),
+                       (["--progress-bar"], True), (["--no-progress-bar"], False)):  # fmt: skip
+        assert getattr(parse_into(args, parser, argv), dest) is want, (name, argv)
+
+
+def test_an_alias_names_the_same_field():
+    @dataclass(frozen=True)
+    class A:
+        colour: str = field(default="red", metadata={"aliases": ("color",)})
+        """the colour"""
+
+    p = dataclass_parser(A, prog="a", description="A.")
+    assert parse_into(A, p, ["--color", "blue"]).colour == "blue"
+    assert parse_into(A, p, ["--colour", "green"]).colour == "green"

@@ -17,7 +17,7 @@ episodes count never depends on how they ended — is written (atomically), mark
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -131,8 +131,8 @@ class Args(RayArgs, EnvArgs):
     """confidence of the one-sided Clopper-Pearson upper bounds"""
     json: Path | None = None
     """write the certificate here"""
-    progress: bool = True
-    """show a progress bar"""
+    progress: bool = field(default=True, metadata={"aliases": ("progress_bar",)})
+    """show a progress bar (also --progress-bar / --no-progress-bar, train.ppo's name)"""
 
 
 def main(argv: list[str] | None = None) -> int:

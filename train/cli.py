@@ -90,7 +90,9 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
     ``description`` may be a module's docstring: its first paragraph becomes the text
     (:func:`plain_text`), and each field's help is made plain the same way.
     ``dataclasses.field(metadata=...)`` adds ``"const"`` (the value may be left out:
-    ``--x`` alone gives ``const``) and ``"metavar"`` (the value's name in ``--help``). The
+    ``--x`` alone gives ``const``), ``"metavar"`` (the value's name in ``--help``) and
+    ``"aliases"`` (more flag names for the field, e.g. ``("progress",)``: ``--progress``
+    and, for a bool, ``--no-progress``). The
     flags of fields inherited from a base (such as :class:`train.ray_cluster.RayArgs`) come
     after the class's own. Parse with :func:`parse_into`.
     """
@@ -133,7 +135,9 @@ def dataclass_parser(cls: type, *, prog: str, description: str) -> argparse.Argu
             kw.update(nargs="?", const=f.metadata["const"])
         if "metavar" in f.metadata:
             kw["metavar"] = f.metadata["metavar"]
-        p.add_argument(flag, **kw)
+        aliases = ["--" + a.replace("_", "-") for a in f.metadata.get("aliases", ())]
+        kw["dest"] = f.name
+        p.add_argument(flag, *aliases, **kw)
     return p
 
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -307,8 +307,8 @@ class Args(RayArgs, EnvArgs):
     """directory for the figures"""
     video: Path | None = None
     """record the first episode as an mp4 here"""
-    progress: bool = True
-    """show a progress bar"""
+    progress: bool = field(default=True, metadata={"aliases": ("progress_bar",)})
+    """show a progress bar (also --progress-bar / --no-progress-bar, train.ppo's name)"""
 
 
 #: the flags a train.ppo run's config.json supplies when the command line leaves them out:

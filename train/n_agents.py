@@ -206,8 +206,8 @@ class Args(EnvArgs):
     """hidden layer sizes of the policy and value networks"""
     threads: int = 1
     """torch threads in training"""
-    progress: bool = False
-    """progress bars (training and evaluation)"""
+    progress: bool = field(default=False, metadata={"aliases": ("progress_bar",)})
+    """progress bars, training and evaluation (also --progress-bar / --no-progress-bar)"""
     resume: bool = False
     """continue the run in --out with its recorded settings: keep its complete trainings and
     evaluation rows, do the rest"""

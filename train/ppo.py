@@ -134,8 +134,8 @@ class Args(EnvArgs):
     """let a fresh run delete an earlier run's files in --out"""
     sb3_zip: bool = True
     """also write model.zip + vecnormalize.pkl for stable-baselines3 users (pickles)"""
-    progress_bar: bool = True
-    """show a progress bar"""
+    progress_bar: bool = field(default=True, metadata={"aliases": ("progress",)})
+    """show a progress bar (also --progress / --no-progress, the other CLIs' name)"""
     threads: int = 2
     """torch threads"""
     lagrangian: bool = False
