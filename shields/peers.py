@@ -680,7 +680,7 @@ class VmasShield:
             for _ in range(self.max_redraws):
                 if bool(self._clear(self._state()[0][b : b + 1])[0]):
                     break
-                self.env.reset_at(b)
+                self.env.reset_at(b, return_observations=False)
             else:
                 raise RuntimeError(
                     f"no start with every pair farther apart than {max(self.design.h)} m in "
@@ -690,13 +690,13 @@ class VmasShield:
     def reset(self, seed=None):
         if seed is not None:
             self._gen.manual_seed(int(seed))
-        self.env.reset(seed=seed)
+        self.env.reset(seed=seed, return_observations=False)
         self._redraw(range(self.env.num_envs))
         return self.env.get_from_scenario(get_observations=True, get_rewards=False,
                                           get_infos=False, get_dones=False)[0]  # fmt: skip
 
     def reset_at(self, index: int):
-        self.env.reset_at(index)
+        self.env.reset_at(index, return_observations=False)
         self._redraw([index])
         obs = self.env.get_from_scenario(get_observations=True, get_rewards=False,
                                          get_infos=False, get_dones=False)[0]  # fmt: skip

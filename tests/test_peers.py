@@ -91,10 +91,8 @@ def test_peer_design_refuses_what_the_proof_does_not_cover():
     assert semi.hold == expl.hold == 0.1 and semi.k == pytest.approx((2.5, 2.5))
 
 
-mpe2 = pytest.importorskip("mpe2")
-
-
 def _run(shielded: bool, episodes: int, noise: float = 0.0):
+    pytest.importorskip("mpe2")
     from mpe2 import simple_spread_v3
 
     from shields.peers import mpe2_pursuit, mpe2_shield
@@ -131,6 +129,7 @@ def test_mpe2_behind_the_shield_never_comes_within_r_eps(noise):
 
 
 def test_mpe2_shield_refuses_what_it_cannot_shield():
+    pytest.importorskip("mpe2")
     from mpe2 import simple_spread_v3
 
     from shields.peers import mpe2_shield
