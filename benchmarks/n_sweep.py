@@ -235,7 +235,8 @@ def variant_kernel(control, stubbed: tuple[str, ...], tag: str):
     """A serial copy of the fused step kernel (``colav_env.step._step_impl``, its flags)
     with ``control`` bound as :func:`colav_env.step.kernels_for` binds it and the names in
     ``stubbed`` replaced by no-ops. Not cached (``cache=False``): a cached copy of the same
-    function would share numba's cache entry (DESIGN.md §5); compiled here, in the run."""
+    function would share numba's cache entry, keyed by the function's name and file; compiled
+    here, in the run."""
     from colav_env import step
     from colav_env._jit import renamed
 

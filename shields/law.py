@@ -13,7 +13,7 @@ gradient (eq. 5) has three regions in ``s = ‖q̂_ij‖``::
     0 < s < h       u^a = μ̄ q̂_ij / s                              (saturated: full μ̄)
 
 where ``h_i = r̄_i + Δ_i`` and ``K^a = 4 Γ (R² - r²) = μ̄ (h² - r²)³ / (h (R² - h²))``, which
-makes ``‖u^a‖`` continuous (= μ̄) at ``s = h`` (DESIGN.md §3). At ``s = 0`` the paper leaves
+makes ``‖u^a‖`` continuous (= μ̄) at ``s = h`` (``docs/paper.md``). At ``s = 0`` the paper leaves
 u^a undefined; the convention here is ``u^a = μ̄ e_0`` (the first coordinate axis): the
 avoidance saturates, stays finite and is deterministic, and V takes its limit value ``c``.
 
@@ -118,7 +118,7 @@ def k_a(mu_bar: ArrayLike, r: ArrayLike, h: ArrayLike, R: ArrayLike) -> Array:
     """K_i^a of eq. (5): ``4 Γ_i (R² - r²) = μ̄ (h² - r²)³ / (h (R² - h²))``.
 
     Computed from the closed form on the right (no cancellation of ``R² - r²``); with it
-    ``‖u^a‖ = μ̄`` at ``‖q̂‖ = h`` (DESIGN.md §3).
+    ``‖u^a‖ = μ̄`` at ``‖q̂‖ = h`` (``docs/paper.md``).
 
     :param mu_bar: μ̄_i [m/s²]; ``r``, ``h``, ``R`` [m] as in :func:`gamma`.
     :return: K_i^a [m⁵/s²], the broadcast shape of the parameters.
@@ -295,7 +295,7 @@ def saturate(u: ArrayLike, bound: ArrayLike) -> Array:
     """Radial saturation ``u · min(1, bound/‖u‖)``; the identity for ``‖u‖ <= bound``.
 
     This is the objective-control saturation of Sec. V with its erratum fixed
-    (DESIGN.md §3): ``ũ`` if ``‖ũ‖ <= μ̄``, else ``μ̄ ũ/‖ũ‖`` (the paper prints ``ũ/‖ũ‖``).
+    (``docs/paper.md``): ``ũ`` if ``‖ũ‖ <= μ̄``, else ``μ̄ ũ/‖ũ‖`` (the paper prints ``ũ/‖ũ‖``).
     Safe at ``u = 0`` (returns 0, no warning).
 
     :param u: vectors, e.g. ũ_i^o [m/s²], shape ``(..., n)``.

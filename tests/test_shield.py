@@ -1,6 +1,6 @@
 """shields.shield end to end: Theorem 4.1 holds in the env, and the wrapper's API.
 
-Tiers (DESIGN.md §4, rule 5): Monte Carlo and property-based safety runs under every built-in
+Tiers: Monte Carlo and property-based safety runs under every built-in
 sensing model and the worst-case adversary at full Δ_i, each with an unshielded twin that must
 violate what the shielded run guarantees (otherwise the run proves nothing); Lemma 3.1 and
 ‖u_i‖ ≤ μ_i at every substep; runs outside the hypotheses (recorded, not asserted); the
