@@ -23,6 +23,7 @@ detected neighbour's measurement was off by more than Δ_i.
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
@@ -154,6 +155,24 @@ def _backend(arrays: dict[str, Any]):
     return _Numpy(out["q"]), out
 
 
+_TOLERANCES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _tolerance(design: Design) -> np.ndarray:
+    """The design's crosstalk tolerance (its certified minimum over the hold: milliseconds
+    per call), computed once per design object."""
+    try:
+        return _TOLERANCES[design]
+    except (KeyError, TypeError):
+        rho = np.asarray(design.crosstalk_tolerance(), dtype=float)
+        rho.setflags(write=False)
+        try:
+            _TOLERANCES[design] = rho
+        except TypeError:  # not weakly referenceable: computed per call
+            pass
+        return rho
+
+
 def _per_agent(name: str, values, N: int) -> np.ndarray:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.shape == (1,):
@@ -242,8 +261,7 @@ def shield_filter(
     Rd = np.asarray(design.R, dtype=float) if R is None else _per_agent("R", R, N)
     check_law_parameters(mu_bar=mu_bar, r=design.r, h=h, R=Rd)
     flags = np.ones(N) if shielded is None else _per_agent("shielded", shielded, N)
-    rho = (np.asarray(design.crosstalk_tolerance(), dtype=float) if crosstalk is None
-           else _per_agent("crosstalk", crosstalk, N))  # fmt: skip
+    rho = _tolerance(design) if crosstalk is None else _per_agent("crosstalk", crosstalk, N)
     if not (reserve == 0.0 or (reserve > 0.0 and np.all(3.0 * reserve < rho))):
         raise ValueError(
             f"reserve must be 0 or in (0, rho_i/3) with the design's crosstalk tolerance "
