@@ -11,7 +11,7 @@ OUT ?= results
 # RUN=--resume continues an interrupted one, keeping its finished parts)
 RUN ?= --overwrite
 
-.PHONY: install demo demo-n test lint bench clean
+.PHONY: install demo demo-n demo-seeds test lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ demo: $(STAMP)
 # stays within its 20-minute budget on slower machines
 demo-n: $(STAMP)
 	$(PY) -m train.n_agents --out $(OUT)/n_agents $(RUN)
+
+# results over training seeds: PPO shielded and unshielded, seeds 0-2 (~10 min more)
+demo-seeds: $(STAMP)
+	$(PY) -m train.seeds --out $(OUT)/seeds --overwrite
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
