@@ -32,8 +32,9 @@ def test_bad_arguments_are_refused_with_the_values():
 def test_a_tiny_run_writes_every_seed_and_the_summary(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "seeds"
-    assert seeds.main(["--seeds", "0", "1", "--timesteps", "256", "--episodes", "4",
-                       "--n-scenes", "2", "--max-cycles", "30", "--out", str(out)]) == 0  # fmt: skip
+    argv = ["--seeds", "0", "1", "--timesteps", "256", "--episodes", "4",
+            "--n-scenes", "2", "--max-cycles", "30", "--out", str(out)]  # fmt: skip
+    assert seeds.main(argv) == 0
     data = json.loads((out / "seeds.json").read_text())
     assert set(data["rows"]) == {"shielded_s0", "unshielded_s0", "shielded_s1", "unshielded_s1"}
     assert all(r["episodes"] == 4 for r in data["rows"].values())
