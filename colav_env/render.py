@@ -21,6 +21,11 @@ Conventions:
 - Geometry outside the canvas is culled analytically (circles are drawn only on their
   visible arcs), so agents far outside ``extent`` cost nothing and never stall the drawing.
 - Everything is deterministic: the same scene and size give byte-identical frames.
+- A key (legend) in the bottom-right corner names what the frame draws (each agent, its
+  goal, trail, measurements, r*, Omega, W_i, D_i, obstacles, with the radii in metres) and
+  ends with a scale bar of a round length (1, 2 or 5 x 10^k m). It is on by default;
+  ``render_rgb(scene, legend=False)`` draws the scene alone. It is left out when it would
+  cover more than half the frame (then only the scale bar is drawn, if that fits).
 
 Only numpy and Pillow are needed; :class:`HumanViewer` imports matplotlib and
 :func:`save_mp4` / :func:`record_episode` import ``imageio-ffmpeg`` lazily (both are part of
@@ -97,6 +102,20 @@ _DASH_PERIOD_PX = 14.0  # dash + gap length along a Detection circle [px]
 _DASH_DUTY = 0.55  # fraction of a period that is drawn
 _ARC_STEP_PX = 3.0  # polyline step along circles [px]
 _MAX_ARC_POINTS = 4096
+
+# the key (legend) and scale bar in the bottom-right corner; sizes in line-width units
+_KEY = (70, 70, 70)  # neutral colour of the key's symbols (regions are in agent colours)
+_SCALE_BAR = (0, 0, 0)  # the scale bar (pure black: nothing else in the key is)
+_KEY_BORDER = (170, 170, 170)
+_KEY_BG_ALPHA = 0.88  # opacity of the key's white box over the scene
+_KEY_FONT_PX = 11  # font size [px] per line-width unit
+_KEY_MARGIN = 6  # gap between the key's box and the frame edge
+_KEY_PAD = 4  # padding inside the box
+_KEY_SYMBOL = 22  # width of the symbol column
+_KEY_GAP = 5  # between symbol and text
+_KEY_MAX_FRACTION = 0.5  # the key is left out if its box is wider/taller than this
+_SCALE_BAR_FRACTION = 0.2  # the scale bar is at most this fraction of the plot's width
+_SCALE_BAR_MIN_PX = 8.0  # no scale bar shorter than this
 
 
 # --------------------------------------------------------------------------------------
@@ -417,6 +436,16 @@ def _font():
     return ImageFont.load_default()
 
 
+@functools.lru_cache(maxsize=8)
+def _font_px(size: int):
+    """Pillow's bundled default font at ``size`` px (the bitmap fallback without FreeType).
+    Bundled, so frames do not depend on the fonts a machine has installed."""
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: no sizes
+        return ImageFont.load_default()
+
+
 def _grid(draw, frame: _Frame, extent, color, width: int) -> None:
     xmin, xmax, ymin, ymax = extent
     step = _GRID_STEP_M
@@ -431,16 +460,267 @@ def _grid(draw, frame: _Frame, extent, color, width: int) -> None:
 
 
 # --------------------------------------------------------------------------------------
+# Key (legend) and scale bar
+# --------------------------------------------------------------------------------------
+
+#: a piece of label text and its style: "" plain, "sub" subscript, "bar" overbar (r̄)
+_Segment = tuple[str, str]
+
+
+@dataclass(frozen=True)
+class _KeyRow:
+    """One row of the key: a symbol drawn like the frame draws the element, and its label."""
+
+    symbol: str  # agent, agents, goal, trail, measured, antitarget, omega, w, d, obstacle
+    label: tuple[_Segment, ...]
+    colors: tuple[tuple[int, int, int], ...] = (_KEY,)
+
+
+@dataclass(frozen=True)
+class _KeyLayout:
+    """Where the key goes on a (height, width) frame and what it holds.
+
+    :param box: (x0, y0, x1, y1) canvas pixels of the key's box, x1 and y1 exclusive; the
+        key draws nothing outside it.
+    :param rows: the legend rows, top to bottom (empty when only the scale bar fits).
+    :param scale_m: the scale bar's round length [m], or None (no bar).
+    :param scale_px: the bar's length [px], ``round(scale_m * px_per_m)``.
+    :param scale_label: the bar's text, e.g. ``"2 m"``.
+    :param row_h: height of a row [px]; :param lw: the frame's line-width unit [px].
+    """
+
+    box: tuple[int, int, int, int]
+    rows: tuple[_KeyRow, ...]
+    row_h: int
+    lw: int
+    scale_m: float | None
+    scale_px: int
+    scale_label: str
+
+
+def _plot_size(extent, width: int, height: int) -> tuple[float, int, int]:
+    """(px per metre, plot width, plot height) of ``extent`` drawn on a width x height canvas."""
+    xmin, xmax, ymin, ymax = extent
+    scale = min(width / (xmax - xmin), height / (ymax - ymin))
+    pw = min(width, max(1, round((xmax - xmin) * scale)))
+    ph = min(height, max(1, round((ymax - ymin) * scale)))
+    return scale, pw, ph
+
+
+def _nice_length(max_m: float) -> float | None:
+    """The largest 1, 2 or 5 x 10^k metres that is <= ``max_m`` (None if max_m is not > 0)."""
+    if not (math.isfinite(max_m) and max_m > 0.0):
+        return None
+    k = math.floor(math.log10(max_m))
+    for mant in (5, 2, 1):
+        length = float(f"{mant * 10.0**k:.12g}")
+        if length <= max_m * (1.0 + 1e-12):
+            return length
+    return float(f"{5 * 10.0 ** (k - 1):.12g}")  # log10 rounded up at a power of ten
+
+
+def _metres(x: float) -> str:
+    return f"{np.format_float_positional(x, trim='-')} m"
+
+
+def _radii_text(values: np.ndarray, fmt: str) -> str:
+    """``"3.84, 3.92 m"`` (up to 3 agents), one value if all equal, else ``"a to b m"``."""
+    vals = [format(float(v), fmt) for v in values]
+    if len(set(vals)) == 1:
+        return f"{vals[0]} m"
+    if len(vals) <= 3:
+        return f"{', '.join(vals)} m"
+    return f"{format(float(np.min(values)), fmt)} to {format(float(np.max(values)), fmt)} m"
+
+
+def _key_rows(scene: RenderScene) -> list[_KeyRow]:
+    """The legend rows for what ``render_rgb`` draws of ``scene``, in drawing order."""
+    n = scene.n_agents
+    colors = [AGENT_COLORS[i % len(AGENT_COLORS)] for i in range(n)]
+    if n <= 4:
+        rows = [_KeyRow("agent", ((f"agent_{i}", ""),), (colors[i],)) for i in range(n)]
+    else:
+        cycle = "" if n <= len(AGENT_COLORS) else f" mod {len(AGENT_COLORS)}"
+        label = ((f"agents 0 to {n - 1} (agent i: colour i{cycle})", ""),)
+        rows = [_KeyRow("agents", label, tuple(AGENT_COLORS[:3]))]
+    rows.append(_KeyRow("goal", (("goal of agent i", ""),)))
+    if scene.trails.shape[0] > 1:
+        rows.append(_KeyRow("trail", (("trail of agent i", ""),)))
+    if scene.measured is not None and np.any(np.isfinite(scene.measured)):
+        rows.append(_KeyRow("measured", (("other agent as agent i measures it", ""),)))
+    rows.append(_KeyRow("antitarget", ((f"r* = {scene.r_star:.2f} m (antitarget)", ""),)))
+    if scene.r is not None:
+        rows.append(_KeyRow("omega", ((f"Omega: r = {scene.r:.2f} m", ""),)))
+    if scene.r_bar is not None:
+        label = (("W", ""), ("i", "sub"), (": ", ""), ("r", "bar"), ("i", "sub"),
+                 (f" = {_radii_text(scene.r_bar, '.2f')}", ""))  # fmt: skip
+        rows.append(_KeyRow("w", label))
+    finite_R = scene.R[np.isfinite(scene.R)]
+    if finite_R.size:
+        label = (("D", ""), ("i", "sub"), (": R", ""), ("i", "sub"),
+                 (f" = {_radii_text(finite_R, 'g')}", ""))  # fmt: skip
+        rows.append(_KeyRow("d", label))
+    if scene.obstacles is not None and len(scene.obstacles):
+        rows.append(_KeyRow("obstacle", (("static obstacle", ""),), (_OBSTACLE,)))
+    return rows
+
+
+def _key_fonts(lw: int):
+    return _font_px(_KEY_FONT_PX * lw), _font_px(max(6, round(0.75 * _KEY_FONT_PX * lw)))
+
+
+def _label_width(label: Sequence[_Segment], lw: int) -> float:
+    font, small = _key_fonts(lw)
+    return sum((small if style == "sub" else font).getlength(text) for text, style in label)
+
+
+def _key_layout(
+    scene: RenderScene, width: int, height: int, *, legend: bool = True
+) -> _KeyLayout | None:
+    """The key's layout on a ``width`` x ``height`` frame of ``scene`` (None: nothing fits).
+
+    The legend rows and the scale bar share one box in the bottom-right corner. If the box
+    would be wider or taller than half the frame the rows are left out, and the scale bar
+    too if even it alone does not fit. ``legend=False`` gives None.
+    """
+    if not legend:
+        return None
+    lw = max(1, round(min(width, height) / 600))
+    scale, pw, _ = _plot_size(scene.extent, width, height)
+    font, _ = _key_fonts(lw)
+    row_h = round(1.4 * _KEY_FONT_PX * lw)
+    pad, gap, sym = _KEY_PAD * lw, _KEY_GAP * lw, _KEY_SYMBOL * lw
+
+    scale_m = _nice_length(_SCALE_BAR_FRACTION * pw / scale)
+    scale_px = 0 if scale_m is None else round(scale_m * scale)
+    if scale_px < _SCALE_BAR_MIN_PX:
+        scale_m, scale_px = None, 0
+    scale_label = "" if scale_m is None else _metres(scale_m)
+    bar_w = scale_px + gap + font.getlength(scale_label) if scale_m is not None else 0.0
+
+    def box(rows: Sequence[_KeyRow]) -> tuple[int, int, int, int] | None:
+        n_rows = len(rows) + (scale_m is not None)
+        if n_rows == 0:
+            return None
+        text_w = max((_label_width(r.label, lw) for r in rows), default=0.0)
+        w = math.ceil(2 * pad + max(sym + gap + text_w if rows else 0.0, bar_w))
+        h = 2 * pad + n_rows * row_h
+        if w > _KEY_MAX_FRACTION * width or h > _KEY_MAX_FRACTION * height:
+            return None
+        x1, y1 = width - _KEY_MARGIN * lw, height - _KEY_MARGIN * lw
+        return (x1 - w, y1 - h, x1, y1)
+
+    rows = _key_rows(scene)
+    found = box(rows)
+    if found is None:
+        rows = []
+        found = box(rows)
+    if found is None:
+        return None
+    return _KeyLayout(found, tuple(rows), row_h, lw, scale_m, scale_px, scale_label)
+
+
+def _draw_label(draw, x: float, y: float, label: Sequence[_Segment], lw: int) -> None:
+    """Draw ``label`` with its top-left at (x, y): subscripts smaller and lower, an overbar
+    above a ``"bar"`` segment (the bundled font has no combining characters)."""
+    font, small = _key_fonts(lw)
+    for text, style in label:
+        f = small if style == "sub" else font
+        dy = round(0.4 * _KEY_FONT_PX * lw) if style == "sub" else 0
+        draw.text((x, y + dy), text, fill=_TEXT, font=f)
+        if style == "bar":
+            left, top, right, _ = f.getbbox(text)
+            yb = y + top - 2 * lw
+            draw.line([(x + left, yb), (x + right - 1, yb)], fill=_TEXT, width=lw)
+        x += f.getlength(text)
+
+
+def _draw_key(canvas: Image.Image, layout: _KeyLayout) -> Image.Image:
+    """Blend the key's box onto ``canvas`` and draw its rows and scale bar inside it."""
+    x0, y0, x1, y1 = layout.box
+    lw, row_h = layout.lw, layout.row_h
+    arr = np.asarray(canvas, dtype=np.float64).copy()
+    patch = arr[y0:y1, x0:x1]
+    arr[y0:y1, x0:x1] = patch * (1.0 - _KEY_BG_ALPHA) + 255.0 * _KEY_BG_ALPHA
+    canvas = Image.fromarray(np.round(arr).astype(np.uint8), "RGB")
+    draw = ImageDraw.Draw(canvas)
+    draw.rectangle([x0, y0, x1 - 1, y1 - 1], outline=_KEY_BORDER, width=lw)
+
+    font, _ = _key_fonts(lw)
+    t_top, t_bottom = font.getbbox("Ag")[1::2]
+    pad, gap, sym = _KEY_PAD * lw, _KEY_GAP * lw, _KEY_SYMBOL * lw
+    sx0, sx1 = x0 + pad, x0 + pad + sym
+    sxc = (sx0 + sx1) / 2.0
+    for k, row in enumerate(layout.rows):
+        top = y0 + pad + k * row_h
+        cy = top + row_h / 2.0
+        c = row.colors[0]
+        if row.symbol in ("agent", "agents"):
+            ar = 5 * lw if row.symbol == "agent" else 3 * lw
+            xs = [sxc] if row.symbol == "agent" else [sxc - 7 * lw, sxc, sxc + 7 * lw]
+            for xc, col in zip(xs, row.colors, strict=True):
+                draw.ellipse([xc - ar, cy - ar, xc + ar, cy + ar], fill=col,
+                             outline=_darker(col, 0.45), width=lw)  # fmt: skip
+        elif row.symbol == "goal":
+            arm = 4 * lw
+            for sgn in (1, -1):
+                draw.line([(sxc - arm, cy - sgn * arm), (sxc + arm, cy + sgn * arm)],
+                          fill=c, width=2 * lw)  # fmt: skip
+        elif row.symbol == "trail":
+            draw.line([(sx0, cy), (sx1, cy)], fill=_lighter(c, 0.35), width=2 * lw)
+        elif row.symbol == "measured":
+            mr = 4 * lw
+            draw.ellipse([sxc - mr, cy - mr, sxc + mr, cy + mr], outline=c, width=2 * lw)
+        elif row.symbol == "antitarget":
+            ar = 5 * lw
+            draw.ellipse(
+                [sxc - ar, cy - ar, sxc + ar, cy + ar], fill=_lighter(c, 1 - _R_STAR_ALPHA)
+            )
+        elif row.symbol == "omega":
+            draw.line([(sx0, cy), (sx1, cy)], fill=c, width=3 * lw)
+        elif row.symbol == "w":
+            draw.line([(sx0, cy), (sx1, cy)], fill=c, width=lw)
+        elif row.symbol == "d":
+            dash = sym * _DASH_DUTY / 2.0
+            for a in (sx0, sx0 + sym / 2.0):
+                draw.line([(a, cy), (a + dash, cy)], fill=c, width=lw)
+        elif row.symbol == "obstacle":
+            ar = 5 * lw
+            draw.ellipse([sxc - ar, cy - ar, sxc + ar, cy + ar],
+                         fill=_lighter(c, 1 - _OBSTACLE_ALPHA))  # fmt: skip
+        ty = top + (row_h - (t_bottom - t_top)) / 2.0 - t_top
+        _draw_label(draw, sx1 + gap, ty, row.label, lw)
+    if layout.scale_m is not None:
+        top = y0 + pad + len(layout.rows) * row_h
+        cy = round(top + row_h / 2.0)
+        bx0, bx1 = x0 + pad, x0 + pad + layout.scale_px - 1  # exactly scale_px pixels wide
+        draw.rectangle([bx0, cy - lw, bx1, cy + lw - 1], fill=_SCALE_BAR)
+        for bx in (bx0, bx1 - lw + 1):  # end ticks, inside the bar's length
+            draw.rectangle([bx, cy - 4 * lw, bx + lw - 1, cy + 4 * lw - 1], fill=_SCALE_BAR)
+        ty = top + (row_h - (t_bottom - t_top)) / 2.0 - t_top
+        draw.text((bx1 + 1 + gap, ty), layout.scale_label, fill=_TEXT, font=font)
+    return canvas
+
+
+# --------------------------------------------------------------------------------------
 # Public drawing API
 # --------------------------------------------------------------------------------------
 
 
-def render_rgb(scene: RenderScene, *, width: int = 600, height: int = 600) -> np.ndarray:
+def render_rgb(
+    scene: RenderScene, *, width: int = 600, height: int = 600, legend: bool = True
+) -> np.ndarray:
     """Draw ``scene`` (Fig. 1/4 style) and return a uint8 RGB image of shape (height, width, 3).
 
     :param scene: the validated scene.
     :param width: image width [px], >= 16.
     :param height: image height [px], >= 16.
+    :param legend: draw the key in the bottom-right corner: what each drawn element is
+        (agent i, goal, trail, measurement, r*, Omega with r, W_i with r̄_i, D_i with R_i,
+        obstacle: only those the scene draws) and a scale bar of a round length (1, 2 or
+        5 x 10^k m, at most a fifth of the plot's width). Where the key would cover more
+        than half the frame only the scale bar is drawn (or nothing, on tiny frames);
+        ``False`` draws the scene alone. The frame's size is the same either way.
     :return: a fresh (height, width, 3) uint8 array; identical bytes for identical input.
     """
     if not isinstance(scene, RenderScene):
@@ -451,9 +731,7 @@ def render_rgb(scene: RenderScene, *, width: int = 600, height: int = 600) -> np
     width, height = int(width), int(height)
 
     xmin, xmax, ymin, ymax = scene.extent
-    scale = min(width / (xmax - xmin), height / (ymax - ymin))
-    pw = min(width, max(1, round((xmax - xmin) * scale)))
-    ph = min(height, max(1, round((ymax - ymin) * scale)))
+    scale, pw, ph = _plot_size(scene.extent, width, height)
     frame = _Frame(xmin=xmin, ymax=ymax, scale=scale, width=pw, height=ph)
     lw = max(1, round(min(width, height) / 600))  # line-width unit [px]
 
@@ -523,6 +801,11 @@ def render_rgb(scene: RenderScene, *, width: int = 600, height: int = 600) -> np
     draw.text((ox + 6, oy + 4), f"t = {scene.time:.2f} s", fill=_TEXT, font=font)
     if scene.collided:
         draw.text((ox + 6, oy + 18), "COLLISION", fill=_RED, font=font)
+    layout = _key_layout(scene, width, height, legend=bool(legend))
+    if layout is not None:
+        canvas = _draw_key(canvas, layout)
+    if scene.collided:
+        draw = ImageDraw.Draw(canvas)
         draw.rectangle([0, 0, width - 1, height - 1], outline=_RED, width=4 * lw)
     return np.array(canvas, dtype=np.uint8)
 

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from colav_env.render import AGENT_COLORS, HumanViewer, RenderScene, render_rgb, save_gif
+from colav_env.render import (
+    AGENT_COLORS,
+    HumanViewer,
+    RenderScene,
+    _key_layout,
+    render_rgb,
+    save_gif,
+)
 
 # extent (-10, 10, -10, 10) on 600 x 600 px: 30 px per metre, no letterbox.
 SCALE = 30.0
@@ -41,6 +48,12 @@ def make_scene(**overrides) -> RenderScene:
     )
     fields.update(overrides)
     return RenderScene(**fields)
+
+
+def plain(scene: RenderScene, **kwargs) -> np.ndarray:
+    """The frame without the key: for tests that diff two scenes whose keys differ (the key
+    lists what is drawn) or that look at pixels under the key's corner."""
+    return render_rgb(scene, legend=False, **kwargs)
 
 
 def changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -93,7 +106,7 @@ def test_letterbox_keeps_equal_aspect():
 )
 def test_shield_circles_drawn_at_their_radius(field, off, radius):
     scene = make_scene()
-    diff = changed(render_rgb(scene), render_rgb(dataclasses.replace(scene, **{field: off})))
+    diff = changed(plain(scene), plain(dataclasses.replace(scene, **{field: off})))
     assert diff.sum() > 100
     # every changed pixel lies on one of the two circles around the agents
     d0 = dist_from(diff, -5.0, 1.0) - radius(scene, 0) * SCALE
@@ -105,7 +118,7 @@ def test_shield_circles_drawn_at_their_radius(field, off, radius):
 
 def test_detection_circles_are_dashed_at_radius_R():
     scene = make_scene(r=None, r_bar=None, trails=np.zeros((0, 2, 2)), measured=None)
-    diff = changed(render_rgb(scene), render_rgb(dataclasses.replace(scene, R=[np.inf, np.inf])))
+    diff = changed(plain(scene), plain(dataclasses.replace(scene, R=[np.inf, np.inf])))
     d0 = dist_from(diff, -5.0, 1.0) - 3.5 * SCALE
     assert np.all(np.abs(d0[np.abs(d0) < 20]) < 2.0)
     # dashed: walking around the circle finds both drawn and undrawn stretches
@@ -129,14 +142,14 @@ def test_antitarget_disc_is_light_fill():
 
 def test_trails_goals_and_measurements_drawn():
     base = make_scene()
-    img = render_rgb(base)
-    no_trail = render_rgb(dataclasses.replace(base, trails=np.zeros((0, 2, 2))))
+    img = plain(base)  # the goal (7, -7) lies under the key's corner
+    no_trail = plain(dataclasses.replace(base, trails=np.zeros((0, 2, 2))))
     r, c = to_px(-5.0, 3.4)  # along agent_0's trail, clear of its circles
     assert changed(img, no_trail)[r - 1 : r + 2, c - 1 : c + 2].any()
-    moved_goals = render_rgb(dataclasses.replace(base, goals=[[7.0, 7.0], [-7.0, 7.0]]))
+    moved_goals = plain(dataclasses.replace(base, goals=[[7.0, 7.0], [-7.0, 7.0]]))
     assert tuple(img[to_px(7.0, -7.0)]) != (255, 255, 255)
     assert tuple(moved_goals[to_px(7.0, -7.0)]) == (255, 255, 255)
-    no_meas = render_rgb(dataclasses.replace(base, measured=None))
+    no_meas = plain(dataclasses.replace(base, measured=None))
     diff = changed(img, no_meas)
     assert diff.any()
     near0, near1 = dist_from(diff, 5.2, 1.2) < 8, dist_from(diff, -4.8, 1.2) < 8
@@ -215,6 +228,132 @@ def test_offscreen_agent_circle_drawn_where_it_crosses_the_canvas():
     assert np.any(np.all(img[295:306, 296:305] == AGENT_COLORS[0], axis=-1))
     no_r = render_rgb(dataclasses.replace(scene, r=None))
     assert not np.any(np.all(no_r[295:306, 296:305] == AGENT_COLORS[0], axis=-1))
+
+
+# ---------------------------------------------------------------------------------------
+# the key (legend) and scale bar
+# ---------------------------------------------------------------------------------------
+
+
+def box_mask(box: tuple[int, int, int, int], shape=(600, 600)) -> np.ndarray:
+    x0, y0, x1, y1 = box
+    mask = np.zeros(shape, dtype=bool)
+    mask[y0:y1, x0:x1] = True
+    return mask
+
+
+def test_key_is_on_by_default_and_changes_only_its_corner_box():
+    scene = make_scene()
+    with_key, without = render_rgb(scene), render_rgb(scene, legend=False)
+    assert with_key.shape == without.shape == (600, 600, 3)  # the frame keeps its size
+    diff = changed(with_key, without)
+    layout = _key_layout(scene, 600, 600)
+    x0, y0, x1, y1 = layout.box
+    assert 300 <= x0 < x1 <= 600 and 300 <= y0 < y1 <= 600  # bottom-right, < 1/4 of the frame
+    assert diff.sum() > 2000  # drawn: a box of text, symbols and the bar
+    assert not np.any(diff & ~box_mask(layout.box))  # nothing outside the box changes
+    # inside, every row is drawn: each band of rows has ink
+    ink = diff[y0:y1, x0:x1].any(axis=1)
+    assert ink.mean() > 0.5
+
+
+def test_key_is_deterministic_and_independent_of_time():
+    scene = make_scene()
+    assert render_rgb(scene).tobytes() == render_rgb(make_scene()).tobytes()
+    late = dataclasses.replace(scene, time=99.25, positions=[[-4.0, 2.0], [4.0, 0.0]])
+    box = box_mask(_key_layout(scene, 600, 600).box)
+    assert _key_layout(late, 600, 600).box == _key_layout(scene, 600, 600).box
+    # the key's own pixels (where it covers the scene opaquely enough) are the same:
+    # the box's content depends on what is drawn and the radii, not on where agents are
+    a = changed(render_rgb(scene), plain(scene)) & box
+    b = changed(render_rgb(late), plain(late)) & box
+    assert np.array_equal(a, b)
+
+
+def test_key_lists_what_is_drawn_with_the_radii():
+    def texts(scene):
+        return [(r.symbol, "".join(t for t, _ in r.label)) for r in _key_layout(
+            scene, 600, 600).rows]  # fmt: skip
+
+    full = texts(make_scene())
+    assert [s for s, _ in full] == [
+        "agent", "agent", "goal", "trail", "measured", "antitarget", "omega", "w", "d",
+    ]  # fmt: skip
+    labels = dict(full[2:])
+    assert [t for s, t in full[:2]] == ["agent_0", "agent_1"]
+    assert labels["antitarget"] == "r* = 0.50 m (antitarget)"
+    assert labels["omega"] == "Omega: r = 1.00 m"
+    assert labels["w"] == "Wi: ri = 2.00, 2.50 m"  # W_i: r̄_i (subscript, overbar)
+    assert labels["d"] == "Di: Ri = 3.5, 4 m"
+    bare = make_scene(r=None, r_bar=None, R=[np.inf, np.inf], measured=None,
+                      trails=np.zeros((0, 2, 2)))  # fmt: skip
+    assert [s for s, _ in texts(bare)] == ["agent", "agent", "goal", "antitarget"]
+    obst = make_scene(obstacles=[[0.0, -5.0, 1.0]])
+    assert texts(obst)[-1] == ("obstacle", "static obstacle")
+    # what the key lists shows in its pixels: fewer rows, a smaller box
+    assert _key_layout(bare, 600, 600).box[1] > _key_layout(make_scene(), 600, 600).box[1]
+
+
+def longest_run(mask: np.ndarray) -> int:
+    """Longest horizontal run of True pixels in any row of ``mask``."""
+    best = 0
+    for row in mask:
+        padded = np.concatenate([[0], row.astype(np.int8), [0]])
+        edges = np.flatnonzero(np.diff(padded))
+        if len(edges):
+            best = max(best, int(np.max(edges[1::2] - edges[::2])))
+    return best
+
+
+@pytest.mark.parametrize(
+    ("half", "size", "metres"),
+    [
+        (10.0, (600, 600), 2),  # 30 px/m: at most 4 m -> 2 m = 60 px
+        (12.0, (600, 600), 2),  # 25 px/m: 2 m = 50 px (the env's paper scene)
+        (7.0, (600, 600), 2),  # 42.86 px/m: 85.7 px
+        (15.0, (600, 600), 5),  # 20 px/m: at most 6 m -> 5 m = 100 px
+        (25.0, (600, 600), 10),  # 12 px/m: at most 10 m -> 10 m = 120 px
+        (60.0, (600, 600), 20),  # 5 px/m: 100 px
+        (1.0, (600, 600), 0.2),  # 300 px/m: 60 px
+        (10.0, (800, 400), 2),  # 20 x 10 m on 800 x 400: 40 px/m, at most 4 m -> 80 px
+    ],
+)
+def test_scale_bar_is_a_round_length_at_the_frames_scale(half, size, metres):
+    width, height = size
+    ext = (-half, half, -half / 2, half / 2) if width != height else (-half, half, -half, half)
+    scene = make_scene(extent=ext, positions=[[0.0, 0.0], [0.1 * half, 0.1 * half]],
+                       trails=np.zeros((0, 2, 2)))  # fmt: skip
+    px_per_m = min(width / (ext[1] - ext[0]), height / (ext[3] - ext[2]))
+    layout = _key_layout(scene, width, height)
+    assert layout.scale_m == pytest.approx(metres)
+    assert layout.scale_label == f"{metres:g} m"
+    img = render_rgb(scene, width=width, height=height)
+    # the bar is the only pure black in the frame (text is dark grey, anti-aliased)
+    black = np.all(img == 0, axis=-1)
+    assert not np.any(np.all(plain(scene, width=width, height=height) == 0, axis=-1))
+    assert not np.any(black & ~box_mask(layout.box, (height, width)))
+    assert abs(longest_run(black) - metres * px_per_m) <= 1.0
+
+
+def test_small_frames_leave_out_what_does_not_fit():
+    scene = make_scene()
+    # 120 x 90: the legend would cover more than half the frame; the scale bar alone fits
+    small = _key_layout(scene, 120, 90)
+    assert small.rows == () and small.scale_m is not None
+    img = render_rgb(scene, width=120, height=90)
+    assert img.shape == (90, 120, 3)
+    diff = changed(img, plain(scene, width=120, height=90))
+    assert diff.any() and not np.any(diff & ~box_mask(small.box, (90, 120)))
+    # 16 x 16: nothing fits, nothing is drawn
+    assert _key_layout(scene, 16, 16) is None
+    assert render_rgb(scene, width=16, height=16).tobytes() == plain(
+        scene, width=16, height=16).tobytes()  # fmt: skip
+
+
+def test_collided_frame_keeps_its_red_outline_over_the_key():
+    img = render_rgb(make_scene(collided=True))
+    r, g, b = (int(v) for v in img[599, 599])  # the key's corner is inside the outline
+    assert r > 150 and g < 100 and b < 100
 
 
 @pytest.mark.parametrize(

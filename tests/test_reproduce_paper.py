@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from matplotlib.colors import to_hex
 from PIL import Image
 
 import shields
@@ -196,17 +197,84 @@ def test_fig4_legend_names_every_mark_and_the_closest_approach():
         plt.close(fig)
 
 
+def fig5_series(ax) -> list[tuple[str, str, str]]:
+    """(label, colour as hex, line style) of every labelled line of a Fig. 5 panel."""
+    return [
+        (ln.get_label(), to_hex(ln.get_color()), str(ln.get_linestyle()))
+        for ln in ax.lines
+        if not ln.get_label().startswith("_")
+    ]
+
+
 def test_fig5_marks_the_conflict_radii_and_is_in_metres():
     fig = rp.fig5_figure(synthetic_episode(), FIG_DESIGN)
     try:
-        (ax,) = fig.axes
+        ax, zoom = fig.axes  # the full run, and the zoom on the closest approach
         texts = legend_texts(ax)
-        assert "Ω: ≤ r = 2.33 m" in texts and "r* = 1 m" in texts
-        assert "$W_1$: ≤ $\\bar r_1$ = 3.81 m" in texts
-        assert "$W_2$: ≤ $\\bar r_2$ = 3.88 m" in texts
-        levels = {round(float(ln.get_ydata()[0]), 6) for ln in ax.lines if len(ln.get_ydata()) == 2}
-        assert {1.0, 3.81, 3.88} <= levels  # r*, r̄_1, r̄_2 drawn as horizontal lines
-        assert ax.get_ylabel().endswith("[m]") and ax.get_xlabel() == "t [s]"
+        assert "Ω: distance ≤ r = 2.330 m" in texts and "r* = 1.000 m (antitarget)" in texts
+        assert "$\\bar{r}_1$ = 3.810 m ($W_1$)" in texts
+        assert "$\\bar{r}_2$ = 3.880 m ($W_2$)" in texts
+        assert "closest approach (over substeps): 3.000 m at t ≈ 10.00 s" in texts
+        for a in (ax, zoom):
+            levels = {round(float(ln.get_ydata()[0]), 6) for ln in a.lines
+                      if len(ln.get_ydata()) == 2}  # fmt: skip
+            assert {1.0, 3.81, 3.88} <= levels  # r*, r̄_1, r̄_2 drawn as horizontal lines
+            assert a.get_ylabel().endswith("[m]") and a.get_xlabel() == "t [s]"
+    finally:
+        plt.close(fig)
+
+
+def test_fig5_every_series_has_its_own_colour_and_line_style_and_its_value():
+    fig = rp.fig5_figure(synthetic_episode(), FIG_DESIGN)
+    try:
+        for a in fig.axes:
+            series = fig5_series(a)
+            assert len(series) == 5  # r*, r̄_1, r̄_2, the distance, the closest approach
+            pairs = [(c, ls) for _, c, ls in series]
+            assert len(set(pairs)) == len(pairs), series  # no two drawn alike
+            by_value = {label: (c, ls) for label, c, ls in series}
+            w1 = by_value["$\\bar{r}_1$ = 3.810 m ($W_1$)"]
+            w2 = by_value["$\\bar{r}_2$ = 3.880 m ($W_2$)"]
+            # they overlap at the full scale: style and colour both tell them apart
+            assert w1[0] != w2[0] and w1[1] != w2[1]
+            assert {w1[1], w2[1]} <= {"--", ":", "-."} and "-" not in {w1[1], w2[1]}
+            labels = [label for label, _, _ in series]
+            assert "r* = 1.000 m (antitarget)" in labels
+            assert "‖q₁ − q₂‖, every 0.05 s" in labels
+            assert any("3.000 m at t ≈ 10.00 s" in label for label in labels)
+            # Ω is the only patch with a label, and it carries r
+            (omega,) = [p.get_label() for p in a.patches if p.get_label()[:1] not in ("", "_")]
+            assert omega == "Ω: distance ≤ r = 2.330 m"
+    finally:
+        plt.close(fig)
+
+
+def test_fig5_conflict_radii_have_readable_direct_labels_and_a_zoom_that_separates_them():
+    ep = synthetic_episode()
+    fig = rp.fig5_figure(ep, FIG_DESIGN)
+    try:
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        ax, zoom = fig.axes
+        px = {}
+        for a in (ax, zoom):
+            lab = {t.get_text(): t for t in a.texts if "$W_" in t.get_text()}
+            assert sorted(lab) == ["$\\bar{r}_1$ = 3.810 m ($W_1$)",
+                                   "$\\bar{r}_2$ = 3.880 m ($W_2$)"]  # fmt: skip
+            b1, b2 = (lab[k].get_window_extent(renderer) for k in sorted(lab))
+            assert not b1.overlaps(b2)  # both readable
+            assert b2.y0 >= b1.y1 - 0.5  # r̄_2 > r̄_1: its label is the upper one
+            box = a.get_window_extent(renderer)
+            for b, level in ((b1, 3.81), (b2, 3.88)):
+                assert box.x0 <= b.x0 and b.x1 <= box.x1 and box.y0 <= b.y0 and b.y1 <= box.y1
+                y = a.transData.transform((0.0, level))[1]
+                assert min(abs(b.y0 - y), abs(b.y1 - y)) < 6  # next to its own line
+            px[a] = np.diff(a.transData.transform([(0, 3.81), (0, 3.88)])[:, 1])[0]
+        assert px[ax] < 3  # at the full scale the two lines are (nearly) one ...
+        assert px[zoom] > 8  # ... the zoom draws them apart (here the minimum, 3 m, widens it)
+        lo, hi = zoom.get_ylim()
+        assert lo < 3.0 < 3.81 < 3.88 < hi  # the zoom holds the minimum and both radii
+        assert zoom.get_xlim()[0] <= 10.0 <= zoom.get_xlim()[1]  # around its time
     finally:
         plt.close(fig)
 

@@ -119,6 +119,26 @@ def paper_env(**options):
     return AvoidanceShield(base)
 
 
+def test_recorded_frames_carry_the_key_and_scale_bar(tmp_path):
+    """The env's frames (and so the MP4 and the GIF made of them) have the renderer's key:
+    the decoded video matches the frame with the key, not the one without, in its box."""
+    from colav_env.render import _key_layout
+
+    env = paper_env(max_cycles=4)
+    video = record_episode(env, goal_policy, tmp_path / "ep.mp4", seed=0)
+    _, frames = read_video(video.path)
+    scene = scene_of(
+        env.unwrapped.core, trail=env.unwrapped._trail, regions=(env.design.r, env.design.r_bar)
+    )
+    layout = _key_layout(scene, 600, 600)
+    assert layout is not None and layout.rows and layout.scale_label == "2 m"
+    x0, y0, x1, y1 = layout.box
+    last = frames[-1][y0:y1, x0:x1].astype(int)
+    keyed = render_rgb(scene)[y0:y1, x0:x1].astype(int)
+    bare = render_rgb(scene, legend=False)[y0:y1, x0:x1].astype(int)
+    assert np.abs(last - keyed).mean() < 3 < np.abs(last - bare).mean()
+
+
 def test_record_episode_writes_the_episode_frame_by_frame(tmp_path):
     env = paper_env(max_cycles=30)
     video = record_episode(env, goal_policy, tmp_path / "ep.mp4", seed=3)

@@ -12,7 +12,9 @@ Writes into ``--out``:
 
 - ``fig4_trajectories.png``: the motion in t ∈ [0, 2.4] s and [2.4, 20] s, a mark every
   0.15 s, the regions Ω (bold), W_i (thin) and D_i (dashed) at the end of each interval;
-- ``fig5_distance.png``: the distance between the agents, Ω shaded, r* marked;
+- ``fig5_distance.png``: the distance between the agents, Ω shaded, r* and the conflict
+  radii r̄_i marked (each series its own colour and line style), and a zoom on the closest
+  approach where r̄_1 and r̄_2 are told apart;
 - ``summary.json``: per noise seed and physics substep size, the minimum distance (over every
   substep) and its time, the goal errors at t = 20 s, when both agents reached their goals,
   whether Ω was entered; the noise-free run; the design used;
@@ -400,21 +402,73 @@ def fig4_trajectories(ep: Episode, design: shields.Design, path: Path) -> None:
     _save(fig4_figure(ep, design), path)
 
 
+FIG5_ZOOM_HALF_WIDTH = 0.5  # [s] either side of the closest approach in Fig. 5's zoom panel
+
+
+def _level_styles(design: shields.Design) -> list[tuple[float, dict[str, Any]]]:
+    """Fig. 5's horizontal lines: (level [m], Line2D style and label). Each has its own
+    (colour, line style) pair, so W_1 and W_2 stay apart even where they overlap."""
+    styles: list[tuple[float, dict[str, Any]]] = [
+        (design.r_star, dict(color="k", ls="-.", lw=1.0,
+                             label=f"r* = {design.r_star:.3f} m (antitarget)")),
+    ]  # fmt: skip
+    for i, ls in ((0, "--"), (1, ":")):  # W_1 dashed, W_2 dotted
+        styles.append((design.r_bar[i], dict(
+            color=_color(i), ls=ls, lw=1.6,
+            label=f"$\\bar{{r}}_{i + 1}$ = {design.r_bar[i]:.3f} m ($W_{i + 1}$)",
+        )))  # fmt: skip
+    return styles
+
+
+def _label_levels(ax, levels: Sequence[tuple[float, dict[str, Any]]], x: float) -> list:
+    """Direct labels for horizontal lines at ``x`` (data), right-aligned: each above its line,
+    except where two lines are closer than a text line on screen: then the lower one's label
+    goes below it and the upper one's above, so both stay readable. Returns the Text objects."""
+    ax.figure.canvas.draw()  # the limits and the layout are final: pixel gaps are real
+    to_px = ax.transData.transform
+    ys = sorted((float(to_px((x, y))[1]), k) for k, (y, _) in enumerate(levels))
+    text_px = 1.35 * 7.5 * ax.figure.dpi / 72.0  # one line of 7.5 pt text
+    below = set()
+    for (y_lo, k_lo), (y_hi, _) in zip(ys, ys[1:], strict=False):
+        if y_hi - y_lo < text_px:
+            below.add(k_lo)
+    texts = []
+    for k, (y, style) in enumerate(levels):
+        under = k in below
+        texts.append(ax.annotate(
+            style["label"], (x, y), xytext=(-3, -2 if under else 2), textcoords="offset points",
+            ha="right", va="top" if under else "bottom", fontsize=7.5, color=style["color"],
+            bbox=dict(boxstyle="square,pad=0.1", fc="white", ec="none", alpha=0.8),
+        ))  # fmt: skip
+    return texts
+
+
 def fig5_figure(ep: Episode, design: shields.Design):
-    """Fig. 5 as a matplotlib figure (see :func:`fig5_distance`)."""
-    fig, ax = plt.subplots(figsize=(8, 4.6), constrained_layout=True)
-    ax.axhspan(0, design.r, color=OMEGA_COLOR, alpha=0.85, lw=0, label=f"Ω: ≤ r = {design.r:.2f} m")
-    ax.axhline(design.r_star, color="k", ls="--", lw=1, label=f"r* = {design.r_star:g} m")
-    for i in range(2):
-        ax.axhline(
-            design.r_bar[i], color=_color(i), ls="-.", lw=1.1,
-            label=f"$W_{i + 1}$: ≤ $\\bar r_{i + 1}$ = {design.r_bar[i]:.2f} m",
-        )  # fmt: skip
-    ax.plot(ep.t, ep.distance, color="k", lw=1.4, label="‖q₁ − q₂‖")
+    """Fig. 5 as a matplotlib figure (see :func:`fig5_distance`).
+
+    Left: the whole run. Right: a zoom on the closest approach, where the conflict radii
+    r̄_1 and r̄_2 (a few hundredths of a metre apart, one line at the full scale) and the
+    minimum distance are pixels apart. Every series has its own (colour, line style) and a
+    label with its value; the r̄_i lines carry direct labels in both panels."""
+    fig, (ax, zoom) = plt.subplots(
+        1, 2, figsize=(11, 4.8), width_ratios=[2.7, 1], constrained_layout=True
+    )
     d_min, t_min = float(ep.min_distance[-1]), ep.min_time
-    ax.plot([t_min], [d_min], "o", color="tab:red", ms=6)
+    levels = _level_styles(design)
+    closest = f"closest approach (over substeps): {d_min:.3f} m at t ≈ {t_min:.2f} s"
+    for a in (ax, zoom):
+        a.axhspan(0, design.r, color=OMEGA_COLOR, alpha=0.85, lw=0,
+                  label=f"Ω: distance ≤ r = {design.r:.3f} m")  # fmt: skip
+        for y, style in levels:
+            a.axhline(y, **style)
+        a.plot(ep.t, ep.distance, color="k", lw=1.4, ls="-",
+               label=f"‖q₁ − q₂‖, every {ep.dt:g} s")  # fmt: skip
+        a.plot([t_min], [d_min], marker="o", ls="none", color="tab:red", ms=6,
+               label=closest)  # fmt: skip
+        a.grid(alpha=0.3)
+        a.set_xlabel("t [s]")
     ax.annotate(
-        f"closest approach: {d_min:.2f} m at t ≈ {t_min:.2f} s",
+        f"closest approach: {d_min:.3f} m at t ≈ {t_min:.2f} s",
         (t_min, d_min),
         xytext=(t_min + 2.0, d_min + 5.0),
         arrowprops={"arrowstyle": "->", "color": "tab:red"},
@@ -422,17 +476,34 @@ def fig5_figure(ep: Episode, design: shields.Design):
     )
     ax.set_xlim(0, ep.t[-1])
     ax.set_ylim(0, 1.45 * float(ep.distance.max()))
-    ax.set_xlabel("t [s]")
     ax.set_ylabel("distance between the agents [m]")
     ax.set_title(f"Distance between the agents (seed {ep.seed}, {ep.substeps} substeps)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper center", ncol=3, fontsize=9, framealpha=0.92)
+    ax.legend(loc="upper center", ncol=3, fontsize=8, framealpha=0.92)
+
+    # the zoom: the closest approach and the conflict radii, with room for their labels
+    near = [d_min, *design.r_bar]
+    span = max(max(near) - min(near), 0.05)
+    z_lo, z_hi = min(near) - 0.8 * span, max(near) + 1.0 * span
+    t0, t1 = (
+        max(0.0, t_min - FIG5_ZOOM_HALF_WIDTH),
+        min(float(ep.t[-1]), t_min + FIG5_ZOOM_HALF_WIDTH),
+    )
+    zoom.set_xlim(t0, t1)
+    zoom.set_ylim(z_lo, z_hi)
+    zoom.set_ylabel("distance [m]")
+    zoom.set_title("zoom on the closest approach\n(outlined at left)", fontsize=9)
+    # the zoomed window, outlined in the full view (no connectors: they would cross the data)
+    ax.add_patch(plt.Rectangle((t0, z_lo), t1 - t0, z_hi - z_lo, fill=False, ec="0.3", lw=0.8))
+    w_levels = levels[1:]  # the r̄_i; r* is far below both panels' region of interest
+    _label_levels(ax, w_levels, x=0.99 * float(ep.t[-1]))
+    _label_levels(zoom, w_levels, x=t1 - 0.01 * (t1 - t0))
     return fig
 
 
 def fig5_distance(ep: Episode, design: shields.Design, path: Path) -> None:
     """Fig. 5: the distance between the agents vs time, Ω = [0, r] shaded, r* and the
-    conflict radii r̄_i (W_i) marked, the minimum (over substeps) annotated."""
+    conflict radii r̄_i (W_i) marked, the minimum (over substeps) annotated; a second panel
+    zooms on the closest approach, where r̄_1 and r̄_2 are apart."""
     _save(fig5_figure(ep, design), path)
 
 
