@@ -24,7 +24,7 @@ Run::
     .venv/bin/python benchmarks/env_step.py --steps 5000 --repeats 7 --json out.json
 
 Needs ``mpe2`` (``pip install mpe2==1.1.1``) for the baseline; exits with an error without it.
-Numbers depend on the machine; DESIGN §4 rule 6: benchmarks print, tests never assert times.
+Numbers depend on the machine: benchmarks print them, tests never assert times.
 """
 
 from __future__ import annotations

@@ -248,7 +248,8 @@ def make_vec_env(
 
 
 class MarkTruncations(VecEnvWrapper):
-    """Add SB3's ``TimeLimit.truncated`` to a SuperSuit-built SB3 VecEnv's infos (DESIGN §5).
+    """Add SB3's ``TimeLimit.truncated`` to a SuperSuit-built SB3 VecEnv's infos
+    (``docs/integrations.md``).
 
     SuperSuit 3.11 loses the termination/truncation distinction on two paths:
 

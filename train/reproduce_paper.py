@@ -6,7 +6,7 @@ erratum fixed) behind :class:`shields.AvoidanceShield`; agent 1 sees agent 2 0.3
 agent 2 sees agent 1 0.2 s late plus uniform noise in a 0.5 m disc minus ξ = (0.2, 0) m,
 so Δ = (1.5, 1.5) m. The paper's claims: the agents never enter Ω (distance ≤ r = 2.33 m),
 they decelerate in the conflict region, slide past each other and reach their goals; the
-noise is what breaks the symmetry (the noise-free swap is safe but stalls, DESIGN.md §3).
+noise is what breaks the symmetry (the noise-free swap is safe but stalls, ``docs/paper.md``).
 
 Writes into ``--out``:
 
