@@ -13,8 +13,11 @@ goals of all N agents) and has one value head per agent, since each agent has it
 reward; it is therefore built for one N. IPPO's critic reads only the agent's own
 observation (shared parameters).
 
-``DIR/`` receives ``policy.pt`` (the actor's ``state_dict``; rebuild it with
-:func:`make_actor`), ``tb/`` (each iteration's metrics as TensorBoard scalars
+``DIR/`` receives ``policy.pt`` (the actor's ``state_dict``, a torch pickle; rebuild it with
+:func:`make_actor`), the same actor without pickle for ``python -m train.evaluate --policy
+DIR`` (``actor.safetensors``, its MLP's tensors, and ``actor.json``, its sizes, layer layout,
+action box and the env flags it was trained with: :func:`save_actor`), ``tb/`` (each
+iteration's metrics as TensorBoard scalars
 ``colav/<name>``) and ``metrics.json``: these arguments, the shield design, and per
 iteration the mean per-agent reward per step, the mean episode return, the cost (fraction
 of steps inside Ω, distance ≤ r), the collision rate (fraction of the episodes that ended
@@ -42,9 +45,20 @@ if TYPE_CHECKING:  # torch and TorchRL are imported where they run: --help stays
     from torchrl.envs import EnvBase
     from torchrl.modules import ProbabilisticActor
 
-__all__ = ["Args", "parse_args", "env_options", "make_actor", "make_critic", "train", "main"]
+__all__ = [
+    "Args",
+    "parse_args",
+    "env_options",
+    "make_actor",
+    "make_critic",
+    "save_actor",
+    "train",
+    "main",
+]
 
 LOSSES = ("loss_objective", "loss_critic", "loss_entropy")
+#: :func:`make_actor`'s MLP: hidden layers and their activation (recorded in ``actor.json``)
+ACTOR_DEPTH, ACTOR_ACTIVATION = 2, "Tanh"
 #: the agents' entries the networks and the loss read and write, under
 #: ``colav_env.torchrl.GROUP`` (their keys are ``(GROUP, name)``)
 OBS, ACTION, LOG_PROB, VALUE = "observation", "action", "action_log_prob", "state_value"
@@ -143,9 +157,9 @@ def make_actor(env: EnvBase, hidden: int) -> ProbabilisticActor:
             n_agents=n_agents,
             centralized=False,
             share_params=True,
-            depth=2,
+            depth=ACTOR_DEPTH,
             num_cells=hidden,
-            activation_class=nn.Tanh,
+            activation_class=getattr(nn, ACTOR_ACTIVATION),
         ),
         NormalParamExtractor(),  # (loc, softplus scale)
     )
@@ -161,6 +175,90 @@ def make_actor(env: EnvBase, hidden: int) -> ProbabilisticActor:
         return_log_prob=True,
         log_prob_key=(GROUP, LOG_PROB),
     )
+
+
+#: where :func:`make_actor`'s state_dict keeps the MLP's tensors (ProbabilisticActor →
+#: TensorDictModule → Sequential[0] = MultiAgentMLP, whose shared ``params`` are its MLP's)
+_ACTOR_PREFIX = "module.0.module.0.params."
+
+
+def save_actor(directory: str | Path, actor: ProbabilisticActor, *, hidden: int,
+               extra: dict | None = None) -> dict:  # fmt: skip
+    """Write ``actor`` (from :func:`make_actor`) without pickle: ``directory/actor.safetensors``
+    (its MLP's tensors, named as in a ``torch.nn.Sequential``: ``0.weight`` ...) and
+    ``directory/actor.json`` (format tag, ``obs_dim``, ``act_dim``, ``n_agents``,
+    ``hidden``, ``depth``, ``activation``, the layer layout, the ``TanhNormal`` action box and
+    ``extra``, e.g. the env flags). :class:`train.policy_loading.TorchRLPolicy` loads them
+    with plain torch; before returning, the loaded policy is checked to give the actor's
+    deterministic actions (a TorchRL whose layout differs fails here, not at evaluation, and
+    leaves no actor files). Returns the description."""
+    import torch
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from colav_env.torchrl import GROUP
+    from train import artefacts as art
+    from train.policy_loading import (
+        ACTOR_FILE,
+        ACTOR_FORMAT,
+        ACTOR_JSON,
+        TorchRLPolicy,
+        actor_layers,
+    )
+
+    directory = Path(directory)
+    spec = actor.spec[GROUP, ACTION]  # (N, act_dim), the box TanhNormal maps into
+    n_agents, act_dim = spec.shape[-2], spec.shape[-1]
+    low, high = spec.space.low, spec.space.high
+    if not ((low == low[0]).all() and (high == high[0]).all()):
+        raise ValueError("the agents' action boxes differ: actor.json records one for all")
+    # the TensorDict of the MLP's parameters also saves its batch size and device (no tensors)
+    state = {k: v for k, v in actor.state_dict().items() if torch.is_tensor(v)}
+    tensors = {k.removeprefix(_ACTOR_PREFIX): v for k, v in state.items()}
+    obs_dim = tensors["0.weight"].shape[-1] if "0.weight" in tensors else 0
+    layers = actor_layers(obs_dim, act_dim, hidden, ACTOR_DEPTH)
+    want = {f"{layer['name']}.{p}" for layer in layers for p in ("weight", "bias")}
+    if set(state) != {_ACTOR_PREFIX + k for k in want}:
+        raise RuntimeError(
+            f"the TorchRL actor's tensors {sorted(state)} are not the layout actor.json "
+            f"describes ({sorted(want)} under {_ACTOR_PREFIX!r}): has TorchRL changed?"
+        )
+    desc = {
+        "format": ACTOR_FORMAT,
+        "obs_dim": int(obs_dim),
+        "act_dim": int(act_dim),
+        "n_agents": int(n_agents),
+        "hidden": int(hidden),
+        "depth": ACTOR_DEPTH,
+        "activation": ACTOR_ACTIVATION,
+        "layers": layers,
+        "head": "NormalParamExtractor: loc = output[..., :act_dim], scale from the rest",
+        "distribution": "TanhNormal",
+        "deterministic_action": "clamp(tanh(loc), ±(1 - float32 resolution)), mapped "
+        "affinely onto [action_low, action_high] when that is not [-1, 1]",
+        "action_low": low[0].tolist(),
+        "action_high": high[0].tolist(),
+        **(extra or {}),
+    }
+    art._write_safetensors(directory / ACTOR_FILE, tensors, {"format": ACTOR_FORMAT})
+    atomic_write_json(directory / ACTOR_JSON, desc)
+
+    # the loaded policy must act as TorchRL's actor does, on observations of all scales
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(64, n_agents, obs_dim, generator=gen) * 3
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = actor(TensorDict({GROUP: {OBS: obs}}, batch_size=[64]))
+    theirs = td[GROUP, ACTION].numpy()
+    ours = TorchRLPolicy(directory)(obs.numpy())
+    gap = float(abs(ours - theirs).max())
+    if not gap <= 1e-6:
+        for name in (ACTOR_FILE, ACTOR_JSON):
+            (directory / name).unlink(missing_ok=True)
+        raise RuntimeError(
+            f"the actor rebuilt from {ACTOR_FILE} acts up to {gap:.3g} away from TorchRL's "
+            "deterministic action: has TorchRL changed its MLP or TanhNormal?"
+        )
+    return desc
 
 
 def _per_agent_heads(state_dim: int, n_agents: int, hidden: int):
@@ -223,7 +321,8 @@ def env_options(args: Args) -> dict:
 
 
 def train(args: Args) -> dict:
-    """Train, save ``policy.pt`` and ``metrics.json`` into ``args.out``; returns the metrics."""
+    """Train, save ``policy.pt``, ``actor.safetensors`` + ``actor.json`` (:func:`save_actor`)
+    and ``metrics.json`` into ``args.out``; returns the metrics."""
     import torch
     from torch import nn
     from torchrl.collectors import Collector
@@ -352,6 +451,12 @@ def train(args: Args) -> dict:
     buf = io.BytesIO()
     torch.save(actor.state_dict(), buf)
     atomic_write(out / "policy.pt", lambda fh: fh.write(buf.getvalue()), mode="wb")
+    save_actor(out, actor, hidden=args.hidden, extra={
+        "algorithm": metrics["algorithm"],
+        "shield": args.shield,
+        # the env flags (train.env_args.EnvArgs) it was trained with, as on the command line
+        "env_args": {f.name: getattr(args, f.name) for f in dataclasses.fields(EnvArgs)},
+    })  # fmt: skip
     atomic_write_json(out / "metrics.json", metrics)
     return metrics
 
@@ -359,7 +464,9 @@ def train(args: Args) -> dict:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     train(args)
-    print(f"saved {Path(args.out) / 'policy.pt'} and {Path(args.out) / 'metrics.json'}")
+    out = Path(args.out)
+    print(f"saved {out / 'policy.pt'}, {out / 'actor.safetensors'} + {out / 'actor.json'} "
+          f"(python -m train.evaluate --policy {out}) and {out / 'metrics.json'}")  # fmt: skip
 
 
 if __name__ == "__main__":
