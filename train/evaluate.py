@@ -270,9 +270,10 @@ class Args(RayArgs, EnvArgs):
     env's from :class:`train.env_args.EnvArgs`)."""
 
     policy: str = "goal"
-    """random, goal, aggressive, or a train.ppo run directory (policy.safetensors; its
-    config.json supplies --R, --obs-neighbours and --crosstalk when they are not given); see
-    --trust-pickle for SB3 .zip and RLlib checkpoints"""
+    """random, goal, aggressive, a train.ppo run directory (policy.safetensors; its
+    config.json supplies --R, --obs-neighbours and --crosstalk when they are not given), or a
+    train.torchrl_mappo run directory (actor.safetensors + actor.json; give its env flags);
+    see --trust-pickle for SB3 .zip and RLlib checkpoints"""
     trust_pickle: bool = False
     """allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint):
     loading them runs any code they hold, so only for files from a trusted source"""
