@@ -54,3 +54,28 @@ def test_the_trained_policy_example_runs_and_its_policy_records_a_video(tiny_run
     assert video.steps == 10 and (tmp_path / "e.mp4").stat().st_size > 0
     env.close()
     assert np.asarray(scope["actions"]).shape == (2, 2)
+
+
+def test_the_array_filter_example_runs(capsys):
+    scope: dict = {}
+    exec(compile(_block("Shielding other environments"), "README.md", "exec"), scope)  # noqa: S102
+    assert scope["u"].shape == (1, 2, 2) and scope["info"]["shield_active"].all()
+    assert not scope["info"]["sensing_bound_exceeded"].any()
+    assert "(1, 2, 2)" in capsys.readouterr().out
+
+
+def test_the_mpe2_example_runs(capsys):
+    pytest.importorskip("mpe2")
+    scope: dict = {}
+    exec(compile(_block("Shielding other environments", 1), "README.md", "exec"), scope)  # noqa: S102
+    assert not scope["env"].agents
+    low = min(scope["infos"][a]["min_distance"] for a in scope["infos"])
+    assert low > scope["env"].design.r_eps and ">" in capsys.readouterr().out
+
+
+def test_the_vmas_example_runs(capsys):
+    pytest.importorskip("vmas")
+    scope: dict = {}
+    exec(compile(_block("Shielding other environments", 2), "README.md", "exec"), scope)  # noqa: S102
+    low = min(float(i["min_distance"].min()) for i in scope["infos"])
+    assert low > scope["env"].design.r_eps and ">" in capsys.readouterr().out
