@@ -11,13 +11,16 @@ from train import seeds
 
 
 def test_over_seeds_is_the_student_t_interval_of_the_mean():
-    out = seeds.over_seeds([0.9, 1.0, 0.95])
+    out = seeds.over_seeds([0.9, 1.0, 0.95], bounds=None)
     assert out["mean"] == pytest.approx(0.95) and out["sd"] == pytest.approx(0.05)
     half = 4.302652729911275 * 0.05 / math.sqrt(3)  # t_{0.975, 2}
     assert out["ci95"] == pytest.approx([0.95 - half, 0.95 + half])
     assert (out["min"], out["max"]) == (0.9, 1.0)
     with pytest.raises(ValueError, match="at least 2 values"):
         seeds.over_seeds([1.0])
+    clipped = seeds.over_seeds([0.9, 1.0, 1.0])  # a rate's interval stays within [0, 1]
+    raw = seeds.over_seeds([0.9, 1.0, 1.0], bounds=None)
+    assert raw["ci95"][1] > 1.0 and clipped["ci95"] == [raw["ci95"][0], 1.0]
 
 
 def test_bad_arguments_are_refused_with_the_values():
@@ -43,4 +46,8 @@ def test_a_tiny_run_writes_every_seed_and_the_summary(tmp_path, capsys):
         values = [data["rows"][f"{name}_s{k}"]["success_rate"] for k in (0, 1)]
         assert s["n"] == 2 and s["mean"] == pytest.approx(sum(values) / 2)
     assert (out / "ppo_shielded_s1" / "policy.safetensors").is_file()
-    assert "95% t-interval over 2 seeds" in (out / "seeds.md").read_text()
+    table = (out / "seeds.md").read_text()
+    assert "95% t-interval over 2 seeds" in table
+    (out / "seeds.md").unlink()
+    assert seeds.main(["--out", str(out), "--report"]) == 0  # rewritten from seeds.json alone
+    assert (out / "seeds.md").read_text() == table

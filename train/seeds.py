@@ -58,6 +58,8 @@ class Args:
     """trainings at once (one torch thread each)"""
     overwrite: bool = False
     """replace earlier runs in --out"""
+    report: bool = False
+    """train and evaluate nothing: rewrite the summary and the table from --out's seeds.json"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -73,16 +75,20 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return args
 
 
-def over_seeds(values: list[float]) -> dict:
+def over_seeds(values: list[float], bounds: tuple[float, float] | None = (0.0, 1.0)) -> dict:
     """Mean, sample standard deviation and the 95% Student-t interval of the mean of
-    per-seed values (at least two), and their range."""
+    per-seed values (at least two), and their range; the interval is clipped to ``bounds``
+    (a rate's [0, 1]; ``None``: not clipped)."""
     x = np.asarray(values, dtype=float)
     n = len(x)
     if n < 2:
         raise ValueError(f"an interval over seeds needs at least 2 values, got {values}")
     mean, sd = float(x.mean()), float(x.std(ddof=1))
     half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
-    return {"n": n, "mean": mean, "sd": sd, "ci95": [mean - half, mean + half],
+    lo, hi = mean - half, mean + half
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return {"n": n, "mean": mean, "sd": sd, "ci95": [lo, hi],
             "min": float(x.min()), "max": float(x.max())}  # fmt: skip
 
 
@@ -137,7 +143,8 @@ def _table(rows: dict, summary: dict, args: Args) -> str:
         s = summary[name]
         cells = [f"{s[m]['mean']:.3f} [{s[m]['ci95'][0]:.3f}, {s[m]['ci95'][1]:.3f}]"
                  for m in METRICS]  # fmt: skip
-        lines.append(f"| **{name}, mean [95% t-interval over {len(args.seeds)} seeds]** | "
+        lines.append(f"| **{name}, mean [95% t-interval over {len(args.seeds)} seeds, "
+                     f"clipped to [0, 1]]** | "
                      f"– | {cells[0]} | {cells[1]} (rate) | {cells[2]} (rate) |")  # fmt: skip
     return (f"PPO over training seeds {list(args.seeds)}, {args.timesteps} agent-steps each, "
             f"{args.episodes} evaluation episodes per run (seeds {args.eval_seed}…"
@@ -145,9 +152,26 @@ def _table(rows: dict, summary: dict, args: Args) -> str:
             + head + "\n".join(lines) + "\n")  # fmt: skip
 
 
+def _write(out: Path, args: Args, rows: dict, wall_s: float) -> str:
+    summary = {name: {m: over_seeds([float(rows[f"{name}_s{s}"][m]) for s in args.seeds])
+                      for m in METRICS} for name in RUNS}  # fmt: skip
+    table = _table(rows, summary, args)
+    atomic_write_json(out / "seeds.json", {"args": dataclasses.asdict(args), "rows": rows,
+                                           "summary": summary, "wall_s": wall_s})  # fmt: skip
+    atomic_write_text(out / "seeds.md", table)
+    return table
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     out = Path(args.out)
+    if args.report:
+        import json
+
+        data = json.loads((out / "seeds.json").read_text())
+        old = Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in data["args"].items()})
+        print(_write(out, old, data["rows"], data["wall_s"]))
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     walls = _train(args, out)
@@ -163,14 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 **{k: summary[k].item() if hasattr(summary[k], "item") else summary[k]
                    for k in ("episodes", "successes", "collisions", "violations", *METRICS)},
             }  # fmt: skip
-    summary = {name: {m: over_seeds([float(rows[f"{name}_s{s}"][m]) for s in args.seeds])
-                      for m in METRICS} for name in RUNS}  # fmt: skip
-    table = _table(rows, summary, args)
-    atomic_write_json(out / "seeds.json", {"args": dataclasses.asdict(args), "rows": rows,
-                                           "summary": summary,
-                                           "wall_s": time.perf_counter() - t0})  # fmt: skip
-    atomic_write_text(out / "seeds.md", table)
-    print(table)
+    print(_write(out, args, rows, time.perf_counter() - t0))
     return 0
 
 
