@@ -289,5 +289,21 @@ def test_evaluate_takes_r_k_and_crosstalk_from_the_run_it_evaluates(tmp_path, ca
     (out / "config.json").write_text("{not json")
     assert ev.main(base) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"train.evaluate: {out / 'config.json'}: not a train.ppo run record")
+    assert err.startswith(f"train.evaluate: {out / 'config.json'}: not a run record with 'args'")
     assert "\n" not in err
+
+
+def test_a_torchrl_run_supplies_its_flags_from_actor_json(tmp_path):
+    from train import evaluate as ev
+
+    run = tmp_path / "mappo"
+    run.mkdir()
+    (run / "actor.json").write_text(json.dumps({"env_args": {"R": 7.0, "obs_neighbours": 3,
+                                                             "n_agents": 4}}))  # fmt: skip
+    a, taken = ev.with_run_flags(ev.Args(policy=str(run)), set())
+    assert taken == {"R": 7.0, "obs_neighbours": 3} and a.R == 7.0 and a.obs_neighbours == 3
+    a, taken = ev.with_run_flags(ev.Args(policy=str(run), R=8.0), {"R"})  # given wins
+    assert taken == {"obs_neighbours": 3} and a.R == 8.0
+    (run / "actor.json").write_text(json.dumps({"env_args": [1, 2]}))
+    with pytest.raises(ValueError, match="not a run record with 'env_args'"):
+        ev.with_run_flags(ev.Args(policy=str(run)), set())

@@ -272,7 +272,8 @@ class Args(RayArgs, EnvArgs):
     policy: str = "goal"
     """random, goal, aggressive, a train.ppo run directory (policy.safetensors; its
     config.json supplies --R, --obs-neighbours and --crosstalk when they are not given), or a
-    train.torchrl_mappo run directory (actor.safetensors + actor.json; give its env flags);
+    train.torchrl_mappo run directory (actor.safetensors + actor.json, which supplies --R and
+    --obs-neighbours likewise);
     see --trust-pickle for SB3 .zip and RLlib checkpoints"""
     trust_pickle: bool = False
     """allow pickled policies (an SB3 .zip with vecnormalize.pkl, an RLlib checkpoint):
@@ -312,30 +313,42 @@ class Args(RayArgs, EnvArgs):
     """show a progress bar (also --progress-bar / --no-progress-bar, train.ppo's name)"""
 
 
-#: the flags a train.ppo run's config.json supplies when the command line leaves them out:
+#: the flags a run's record (train.ppo's config.json, train.torchrl_mappo's actor.json)
+#: supplies when the command line leaves them out:
 #: they decide whether its policy fits the env (obs_neighbours) and whether a design exists
 #: for the env it was trained in (R, crosstalk)
 RUN_FLAGS = ("R", "obs_neighbours", "crosstalk")
 
 
+def run_record(policy: str) -> tuple[Path, str] | None:
+    """The file of a run directory that records its flags, and the key holding them: a
+    train.ppo run's ``config.json`` (``args``) or a train.torchrl_mappo run's ``actor.json``
+    (``env_args``); ``None`` for anything else."""
+    for name, key in (("config.json", "args"), ("actor.json", "env_args")):
+        if (Path(policy) / name).is_file():
+            return Path(policy) / name, key
+    return None
+
+
 def with_run_flags(a: Args, given: set[str]) -> tuple[Args, dict[str, Any]]:
     """``a`` with :data:`RUN_FLAGS` not in ``given`` taken from the run directory
-    ``a.policy``'s ``config.json`` (a train.ppo record) where the run's value is not the
-    default, and those taken. A policy that is
-    not a directory with a ``config.json`` changes nothing; an unreadable one is refused
-    (``ValueError`` naming the file)."""
+    ``a.policy``'s record (:func:`run_record`: a train.ppo ``config.json`` or a
+    train.torchrl_mappo ``actor.json``) where the run's value is not the default, and those
+    taken. A policy that is not such a directory changes nothing; an unreadable record is
+    refused (``ValueError`` naming the file)."""
     import dataclasses
     import json
 
-    record = Path(a.policy) / "config.json"
-    if not record.is_file():
+    found = run_record(a.policy)
+    if found is None:
         return a, {}
+    record, key = found
     try:
-        saved = json.loads(record.read_text())["args"]
+        saved = json.loads(record.read_text())[key]
         if not isinstance(saved, dict):
-            raise TypeError(f"'args' is a {type(saved).__name__}")
+            raise TypeError(f"{key!r} is a {type(saved).__name__}")
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{record}: not a train.ppo run record ({exc!r})") from exc
+        raise ValueError(f"{record}: not a run record with {key!r} ({exc!r})") from exc
     defaults = Args()
     wanted = [k for k in RUN_FLAGS if k not in given and saved.get(k) is not None
               and saved[k] != getattr(defaults, k)]  # fmt: skip
@@ -358,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if taken:
         flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in taken.items())
-        print(f"train.evaluate: from {Path(a.policy) / 'config.json'}: {flags}", flush=True)
+        print(f"train.evaluate: from {run_record(a.policy)[0]}: {flags}", flush=True)
 
     def work():
         if a.episodes < 1 or a.n_scenes < 1:
