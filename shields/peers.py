@@ -322,19 +322,11 @@ def bound_semi_implicit(m, s, *, k: float, c: float, phi: float, hold: float,
     ``a [−a^m/k + τ Σ_{l=1}^{m} a^{l−1} g(c(s + lτ) + φ)] + τ g(cs + φ)`` with a = 1 − kτ,
     g(ψ) = cos ψ − 2ρ cos(ψ/2) (ρ = ``crosstalk``). It is at least the zero-order hold's
     F_i(m, s) of (S1) (:func:`shields.conditions.sampled.bound_hold`) wherever every angle
-    c(s + lτ) + φ, l <= m, is below π/2, which is why a design for the hold τ covers it."""
-    m = np.asarray(m)
+    c(s + lτ) + φ, l <= m, is below π/2, which is why a design for the hold τ covers it.
+    It is :func:`bound_substeps` with one substep."""
     s = np.asarray(s, dtype=float)
-    a = 1.0 - k * hold
-
-    def g(psi):
-        return np.cos(psi) - 2.0 * crosstalk * np.cos(0.5 * psi)
-
-    total = np.zeros(np.broadcast(m, s).shape)
-    top = int(np.max(m)) if m.size else 0
-    for l in range(1, top + 1):
-        total = total + np.where(l <= m, a ** (l - 1) * g(c * (s + l * hold) + phi), 0.0)
-    return a * (-np.power(a, m) / k + hold * total) + hold * g(c * s + phi)
+    return _bound_substeps_j(m, s, np.ones_like(s), k=k, c=c, phi=phi, dt=hold, substeps=1,
+                             crosstalk=crosstalk)  # fmt: skip
 
 
 def segment_min_distance(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
