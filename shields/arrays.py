@@ -7,11 +7,13 @@ function of arrays it already holds::
 
     u, info = shields.filter(q, v, q_meas, u_o, design)
 
-over a batch of scenes, in NumPy or in torch (the tensors stay on their device). The
-arithmetic is the compiled controller's, :func:`shields.law.avoidance_controller`, term by
-term: the scaled norm, the s = 0 convention, the clip of s to [h, R], the sum of the
-detected neighbours' terms scaled back to μ̄_i, the N-agent certificate of
-``docs/n_agents.md``. ``tests/test_filter.py`` compares them to 1e-12.
+over a batch of scenes, in NumPy or in torch (the tensors stay on their device). NumPy
+arrays run the compiled controller the env runs, :func:`shields.law.avoidance_controller`
+(through :func:`shields.law.law_scenes`). Torch tensors, which may live on a GPU, run its
+one twin in torch, term by term the same arithmetic: the scaled norm, the s = 0
+convention, the clip of s to [h, R], the sum of the detected neighbours' terms scaled back
+to μ̄_i, the N-agent certificate of ``docs/n_agents.md``; ``tests/test_filter.py`` compares
+it to the compiled law to 1e-12.
 
 What the guarantee needs from the caller, and what this function cannot check for it:
 ``design`` must be solved for the caller's dynamics (their damping k_i, their bound μ_i, the
@@ -28,8 +30,17 @@ from typing import Any
 
 import numpy as np
 
+from colav_env.controller import params_table
+from colav_env.topology import topology
 from shields.conditions import Design
-from shields.law import CONTROLLER_INFO, CROSSTALK_RTOL, check_law_parameters, k_a
+from shields.law import (
+    CONTROLLER_INFO,
+    CROSSTALK_RTOL,
+    PARAM_NAMES,
+    check_law_parameters,
+    k_a,
+    law_scenes,
+)
 
 __all__ = ["shield_filter", "FILTER_INFO"]
 
@@ -182,6 +193,87 @@ def _per_agent(name: str, values, N: int) -> np.ndarray:
     return arr
 
 
+def _law_torch(xp, x, det, u_o, mu_bar, h, Rd, ka, r_av, rho, flags, n):
+    """Eq. (2) without −k q̇ for torch tensors (on any device), term by term as
+    :func:`shields.law.avoidance_controller` computes it (``tests/test_filter.py`` compares
+    them to 1e-12): the applied w (..., N, n) and the law's infos (..., N)."""
+    mu_c = xp.const(mu_bar)[:, None]  # (N, 1) against (..., N, M)
+    h_c = xp.const(h)[:, None]
+    R_c = xp.const(Rd)[:, None]
+    ka_c = xp.const(ka)[:, None]
+    r = xp.const(r_av)
+    # the term of eq. (5) per pair, as shields.law._law computes it
+    m = xp.amax(xp.abs(x), -1)
+    msafe = xp.where(m > 0, m, 1.0)
+    xs = x / msafe[..., None]
+    t = xp.sqrt(xp.sum(xs * xs, -1))
+    s = m * t
+    inside = s < h_c
+    tsafe = xp.where(t > 0, t, 1.0)
+    e0 = xp.const(np.eye(n)[0])
+    unit = xp.where((t > 0)[..., None], xs / tsafe[..., None], e0)
+    sc = xp.minimum(xp.maximum(s, h_c), R_c)
+    s2c = sc * sc
+    gain = ka_c * (R_c * R_c - s2c) / (s2c - r * r) ** 3
+    outer = gain[..., None] * x
+    term = xp.where(inside[..., None], mu_c[..., None] * unit, outer)
+    f_one = xp.where(inside, 1.0, xp.minimum(xp.sqrt(xp.sum(outer * outer, -1)) / mu_c, 1.0))
+
+    detf = xp.to_float(det)
+    calls = xp.sum(detf, -1)  # (..., N)
+    S = xp.sum(term * detf[..., None], -2)  # (..., N, n): Σ over detected neighbours
+    total = xp.sqrt(xp.sum(S * S, -1))
+    mu_n = xp.const(mu_bar)
+    scaled = xp.where((total > mu_n)[..., None], S * (mu_n / xp.where(total > 0, total, 1.0))
+                      [..., None], S)  # fmt: skip
+    frac_one = xp.sum(f_one * detf, -1)  # the one detected term's ratio when calls == 1
+    several = calls > 1.5
+    frac = xp.where(several, xp.minimum(total / mu_n, 1.0), xp.where(calls > 0.5, frac_one, 0.0))
+    ua = xp.where(several[..., None], scaled, S)
+    # the certificate: every detected neighbour in conflict sees the others' push within ρ_i
+    plain = xp.sqrt(xp.sum(x * x, -1))
+    conflict_pair = det & (plain < h_c)
+    push = S[..., None, :] - mu_c[..., None] * unit
+    crosstalk = xp.sqrt(xp.sum(push * push, -1))
+    limit = xp.const((rho + CROSSTALK_RTOL) * mu_bar)[:, None]
+    broken = xp.any(conflict_pair & ~(crosstalk <= limit) & several[..., None], -1)
+    on = xp.const(flags) != 0
+    cert = xp.where(on & ~broken, 1.0, 0.0)
+    conflict = xp.where(on & xp.any(conflict_pair, -1), 1.0, 0.0)
+    frac = xp.where(on, frac, 0.0)
+    ua = xp.where(on[:, None], ua, 0.0)
+
+    factor = xp.maximum(1.0 - frac, 0.0)
+    moved_vec = (factor - 1.0)[..., None] * u_o + ua
+    intervention = xp.sqrt(xp.sum(moved_vec * moved_vec, -1)) / mu_n
+    u = factor[..., None] * u_o + ua
+    info = {
+        "shield_active": xp.where(frac > 0, 1.0, 0.0),
+        "avoidance": xp.minimum(frac, 1.0),
+        "in_conflict": conflict,
+        "certified": cert,
+        "intervention": intervention,
+    }
+    return u, info
+
+
+def _law_compiled(x, det, u_o, par, n):
+    """The same for NumPy arrays with the compiled controller itself
+    (:func:`shields.law.law_scenes`): the env's arithmetic, not a copy of it."""
+    batch = x.shape[:-3]
+    N, M = x.shape[-3], x.shape[-2]
+    B = int(np.prod(batch, dtype=int))
+    xs = np.ascontiguousarray(x, dtype=float).reshape(B, N, M, n)
+    ds = np.ascontiguousarray(det, dtype=float).reshape(B, N, M)
+    uo = np.ascontiguousarray(u_o, dtype=float).reshape(B, N, n)
+    w = np.zeros((B, N, n))
+    sv = np.zeros((B, N, len(CONTROLLER_INFO)))
+    topo = topology(N, (), n)
+    law_scenes(xs, ds, uo, par, w, sv, (topo.others, topo.kind, topo.radius))
+    info = {k: sv[..., c].reshape(*batch, N) for c, k in enumerate(CONTROLLER_INFO)}
+    return w.reshape(*batch, N, n), info
+
+
 def shield_filter(
     q,
     v,
@@ -301,66 +393,16 @@ def shield_filter(
         -1,
     )
 
-    mu_c = xp.const(mu_bar)[:, None]  # (N, 1) against (..., N, M)
-    h_c = xp.const(h)[:, None]
-    R_c = xp.const(Rd)[:, None]
-    ka_c = xp.const(ka)[:, None]
-    r = xp.const(design.r)
-    # the term of eq. (5) per pair, as shields.law._law computes it
-    m = xp.amax(xp.abs(x), -1)
-    msafe = xp.where(m > 0, m, 1.0)
-    xs = x / msafe[..., None]
-    t = xp.sqrt(xp.sum(xs * xs, -1))
-    s = m * t
-    inside = s < h_c
-    tsafe = xp.where(t > 0, t, 1.0)
-    e0 = xp.const(np.eye(n)[0])
-    unit = xp.where((t > 0)[..., None], xs / tsafe[..., None], e0)
-    sc = xp.minimum(xp.maximum(s, h_c), R_c)
-    s2c = sc * sc
-    gain = ka_c * (R_c * R_c - s2c) / (s2c - r * r) ** 3
-    outer = gain[..., None] * x
-    term = xp.where(inside[..., None], mu_c[..., None] * unit, outer)
-    f_one = xp.where(inside, 1.0, xp.minimum(xp.sqrt(xp.sum(outer * outer, -1)) / mu_c, 1.0))
-
-    detf = xp.to_float(det)
-    calls = xp.sum(detf, -1)  # (..., N)
-    S = xp.sum(term * detf[..., None], -2)  # (..., N, n): Σ over detected neighbours
-    total = xp.sqrt(xp.sum(S * S, -1))
-    mu_n = xp.const(mu_bar)
-    scaled = xp.where((total > mu_n)[..., None], S * (mu_n / xp.where(total > 0, total, 1.0))
-                      [..., None], S)  # fmt: skip
-    frac_one = xp.sum(f_one * detf, -1)  # the one detected term's ratio when calls == 1
-    several = calls > 1.5
-    frac = xp.where(several, xp.minimum(total / mu_n, 1.0), xp.where(calls > 0.5, frac_one, 0.0))
-    ua = xp.where(several[..., None], scaled, S)
-    # the certificate: every detected neighbour in conflict sees the others' push within ρ_i
-    plain = xp.sqrt(xp.sum(x * x, -1))
-    conflict_pair = det & (plain < h_c)
-    push = S[..., None, :] - mu_c[..., None] * unit
-    crosstalk = xp.sqrt(xp.sum(push * push, -1))
-    limit = xp.const((rho + CROSSTALK_RTOL) * mu_bar)[:, None]
-    broken = xp.any(conflict_pair & ~(crosstalk <= limit) & several[..., None], -1)
-    on = xp.const(flags) != 0
-    cert = xp.where(on & ~broken, 1.0, 0.0)
-    conflict = xp.where(on & xp.any(conflict_pair, -1), 1.0, 0.0)
-    frac = xp.where(on, frac, 0.0)
-    ua = xp.where(on[:, None], ua, 0.0)
-
-    factor = xp.maximum(1.0 - frac, 0.0)
-    moved_vec = (factor - 1.0)[..., None] * u_o + ua
-    intervention = xp.sqrt(xp.sum(moved_vec * moved_vec, -1)) / mu_n
-    u = factor[..., None] * u_o + ua
+    if isinstance(xp, _Numpy):  # the compiled law itself
+        par = params_table(PARAM_NAMES, {"shielded": flags, "mu_bar": mu_bar, "r": design.r,
+                                         "h": h, "R": Rd, "k_a": ka, "k": kg, "rho": rho},
+                           N)  # fmt: skip
+        u, info = _law_compiled(x, det, u_o, par, n)
+    else:
+        u, info = _law_torch(xp, x, det, u_o, mu_bar, h, Rd, ka, design.r, rho, flags, n)
     if reserve:
         u = u * (1.0 - reserve)
     if damping:
         u = u - xp.const(kg)[:, None] * v
-    info = {
-        "shield_active": xp.where(frac > 0, 1.0, 0.0),
-        "avoidance": xp.minimum(frac, 1.0),
-        "in_conflict": conflict,
-        "certified": cert,
-        "intervention": intervention,
-        "sensing_bound_exceeded": xp.where(exceeded, 1.0, 0.0),
-    }
+    info["sensing_bound_exceeded"] = xp.where(exceeded, 1.0, 0.0)
     return u, info

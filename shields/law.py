@@ -63,6 +63,7 @@ __all__ = [
     "action_to_objective",
     "avoidance_controller",
     "law_rows",
+    "law_scenes",
     "CONTROLLER_INFO",
     "CONTROLLER_REDUCE",
     "PARAM_NAMES",
@@ -491,3 +492,18 @@ def avoidance_controller(b, i, x, det, uo, v, par, u, sv, topo):
     sv[b, i, 2] = conflict
     sv[b, i, 3] = cert
     sv[b, i, 4] = math.sqrt(moved) / mu
+
+
+@jit
+def law_scenes(x, det, uo, par, u, sv, topo):
+    """:func:`avoidance_controller` for every scene b and agent i: x (B, N, M, n) and det
+    (B, N, M) are agent i's measured relative positions and detection flags, u^o (B, N, n);
+    with no velocity, so u (B, N, n) is eq. (2) without −k q̇; ``sv`` (B, N, C) gets
+    :data:`CONTROLLER_INFO`. The compiled law on arrays (:func:`shields.filter`)."""
+    B, N = uo.shape[0], uo.shape[1]
+    v = np.zeros_like(uo)
+    for i in range(N):
+        xi = x[:, i].copy()
+        di = det[:, i].copy()
+        for b in range(B):
+            avoidance_controller(b, i, xi, di, uo, v, par, u, sv, topo)

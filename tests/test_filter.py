@@ -1,6 +1,7 @@
 """``shields.filter`` (the law as an array function for other environments) against the
-compiled controller the env runs, :func:`shields.law.avoidance_controller`, to 1e-12, in
-NumPy and in torch; and its errors."""
+compiled controller the env runs, :func:`shields.law.avoidance_controller`: its NumPy path
+runs that controller (the test checks the wiring: measurements, detection, parameters), its
+torch twin must equal it to 1e-12; and its errors."""
 
 from __future__ import annotations
 
@@ -80,6 +81,12 @@ def test_filter_equals_the_compiled_law(N):
         assert (info["certified"][..., :-1][on] == 0).any()  # the certificate can fail
         assert (info["certified"][..., :-1][on] == 1).any()
         assert (info["certified"][..., -1] == 0).all()  # never for the unshielded agent
+    torch = pytest.importorskip("torch")  # the twin for tensors: the same, to 1e-12
+    ut, infot = shields.filter(*(torch.from_numpy(a.copy()) for a in (q, v, q_meas, u_o)),
+                               design, shielded=shielded)  # fmt: skip
+    np.testing.assert_allclose(ut.numpy(), u_ref, rtol=0, atol=1e-12)
+    for key in CONTROLLER_INFO:
+        np.testing.assert_allclose(infot[key].numpy(), info_ref[key], rtol=0, atol=1e-12)
     # the damping switch only removes −k q̇
     w, _ = shields.filter(q, v, q_meas, u_o, design, shielded=shielded, damping=False)
     np.testing.assert_allclose(w - np.asarray(design.k)[:, None] * v, u, rtol=0, atol=1e-12)
