@@ -46,6 +46,7 @@ __all__ = [
     "ShieldedParallelEnv",
     "mpe2_shield",
     "mpe2_reserve",
+    "soft_contact_reserve",
     "mpe2_pursuit",
     "VmasShield",
     "vmas_pursuit",
@@ -457,6 +458,18 @@ def _mpe2_world(env):
     return world
 
 
+def soft_contact_reserve(design: Design, *, r_star: float, force: float, margin: float,
+                         mass: float) -> float:  # fmt: skip
+    """The share D of μ̄ a simulator with float32 actions and softplus contacts may add to a
+    command (``docs/other_envs.md``): the rounding (at most 2⁻²³ of the command's norm) plus
+    every other agent's contact force at a distance of at least r + ε, where the theorem keeps
+    them until a first contact, ``force · margin · log(1 + e^{−(r_ε − r*)/margin})`` each,
+    over the (smallest) mass."""
+    gap = design.r_eps - r_star
+    contact = force * margin * math.log1p(math.exp(-gap / margin)) / mass
+    return 2.0**-23 + (design.n_agents - 1) * contact / float(min(design.mu_bar))
+
+
 def mpe2_reserve(world, design: Design) -> float:
     """The share D of μ̄ an MPE2 world may add to a command (``docs/other_envs.md``): the
     float32 rounding of the action (at most 2⁻²³ of the command's norm) plus the soft
@@ -464,11 +477,10 @@ def mpe2_reserve(world, design: Design) -> float:
     keeps them until a first contact: ``contact_force · m · log(1 + e^{−(r_ε − r*)/m})``
     each (m the contact margin), over the mass."""
     agents = list(world.agents)
-    margin, force = float(world.contact_margin), float(world.contact_force)
-    r_star = 2.0 * max(float(a.size) for a in agents)
-    gap = design.r_eps - r_star
-    contact = force * margin * math.log1p(math.exp(-gap / margin)) / min(a.mass for a in agents)
-    return 2.0**-23 + (len(agents) - 1) * contact / float(min(design.mu_bar))
+    return soft_contact_reserve(design, r_star=2.0 * max(float(a.size) for a in agents),
+                                force=float(world.contact_force),
+                                margin=float(world.contact_margin),
+                                mass=min(float(a.mass) for a in agents))  # fmt: skip
 
 
 def mpe2_shield(env, *, mu_bar: float = 1.0, R: float = 1.0, noise: float = 0.0,
@@ -636,10 +648,10 @@ class VmasShield:
                                   r_star=self.r_star, R=R, delta=noise,
                                   max_speed=min(speeds) if speeds else None,
                                   speed_margin=speed_margin, crosstalk=crosstalk)  # fmt: skip
-        gap = self.design.r_eps - self.r_star
-        m_c = float(world._contact_margin)
-        contact = float(world._collision_force) * m_c * math.log1p(math.exp(-gap / m_c))
-        self.reserve = 2.0**-23 + (len(agents) - 1) * contact / min(a.mass for a in agents) / mu_bar
+        self.reserve = soft_contact_reserve(self.design, r_star=self.r_star,
+                                            force=float(world._collision_force),
+                                            margin=float(world._contact_margin),
+                                            mass=min(float(a.mass) for a in agents))  # fmt: skip
         self.crosstalk = peer_crosstalk(self.design, self.integrator)
         if not all(3.0 * self.reserve < r for r in self.crosstalk):
             raise ValueError(
